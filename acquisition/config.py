@@ -16,11 +16,12 @@ from typing import Any, Literal
 import yaml
 from pydantic import BaseModel, Field, SerializeAsAny, ValidationError
 
-from acquisition import backends
+import acquisition.backends  # noqa: F401  (registers every backend)
 from acquisition.trajectory import TrajectorySpec
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES, Registry
 from drivers.settings import ArmSettings, CameraSettings, StrictModel, SyncSettings
 from rlff.geometry import Pose
+from sim.world.scene import SceneSettings
 
 
 class ConfigError(ValueError):
@@ -98,7 +99,7 @@ class SessionConfig(BaseModel):
     sync: SerializeAsAny[SyncSettings] = Field(default_factory=SyncSettings)
     capture: CaptureSection = Field(default_factory=CaptureSection)
     trajectory: TrajectorySpec
-    scene: dict[str, Any] | None = None
+    scene: SceneSettings | None = None
     quality: QualitySection = Field(default_factory=QualitySection)
     emulate: EmulateSection = Field(default_factory=EmulateSection)
     source_path: Path | None = Field(None, exclude=True)
@@ -132,7 +133,6 @@ def load_config(path: str | Path) -> SessionConfig:
 def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConfig:
     """Validate an already-parsed config mapping. Raises ConfigError."""
     where = f"{source}: " if source else ""
-    backends.register_all()
     raw = dict(raw)
     traj = raw.get("trajectory")
     if isinstance(traj, dict) and traj.get("type") == "waypoints" and traj.get("file"):
@@ -172,11 +172,10 @@ def _validate_backend(registry: Registry[Any], section: str, value: Any, where: 
         raise ConfigError(where + _describe(e, prefix=section)) from None
 
 
-def _validate_scene(value: Any, where: str) -> dict[str, Any]:
+def _validate_scene(value: Any, where: str) -> SceneSettings:
     """Validate the simulator's scene section with the simulator's own settings model."""
-    scene_cls = backends.scene_settings_cls()
     try:
-        return scene_cls.model_validate(value).model_dump(mode="json")
+        return SceneSettings.model_validate(value)
     except ValidationError as e:
         raise ConfigError(where + _describe(e, prefix="scene")) from None
 

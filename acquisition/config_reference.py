@@ -11,7 +11,7 @@ from typing import Any
 from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
-from acquisition import backends
+import acquisition.backends  # noqa: F401  (registers every backend)
 from acquisition.config import CaptureSection, EmulateSection, QualitySection, SessionSection
 from acquisition.trajectory import (
     ApproachTrajectory,
@@ -48,7 +48,6 @@ def _table(title: str, model: type[BaseModel], skip: tuple[str, ...] = ()) -> st
 
 
 def reference() -> str:
-    backends.register_all()
     parts = [_table("session", SessionSection), _table("capture", CaptureSection)]
     for registry in (ARMS, CAMERAS, SYNC_BOXES):
         for t in registry.types():

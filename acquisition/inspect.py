@@ -9,7 +9,7 @@ from rich.console import Console
 from rich.table import Table
 
 from rlff import session_format as sf
-from rlff.lfr import LfrFormatError, read_lfr, sha256_hex
+from rlff.lytro.container import LfrFormatError, read_lfr, sha256_hex
 
 
 @dataclass

@@ -24,7 +24,6 @@ from drivers.errors import (
     CardFull,
     DriverError,
 )
-from drivers.settings import ExposureSettings
 from rlff.geometry import Pose
 
 
@@ -49,6 +48,17 @@ class QualityHook(Protocol):
     def close(self) -> None: ...
 
 
+class QualityPlan(Protocol):
+    """How a session starts its on-line quality check (see acquisition.quality.QualityPlan).
+
+    The session calls :meth:`calibration` *before* it creates the file (so a missing
+    calibration costs no file), then :meth:`start` once the recorder exists."""
+
+    def calibration(self, from_camera: bytes | None) -> bytes: ...
+
+    def start(self, calibration_tar: bytes, recorder: SessionRecorder) -> QualityHook: ...
+
+
 @dataclass(frozen=True)
 class QualityAction:
     """A closed-loop decision: ``recapture`` this pose, ``insert`` an extra pose, ``stop``."""
@@ -56,7 +66,7 @@ class QualityAction:
     kind: Literal["recapture", "insert", "stop"]
     reason: str
     pose: Pose | None = None
-    exposure: ExposureSettings | None = None
+    exposure_scale: float | None = None  # recapture with the shutter time scaled by this
 
 
 @dataclass
@@ -89,12 +99,11 @@ class NullProgress:
 class Orchestrator:
     def __init__(self, arm: Arm, camera: LightFieldCamera, sync: SyncBox,
                  recorder: SessionRecorder, clock: Clock, capture: CaptureSection,
-                 exposure: ExposureSettings, progress: ProgressSink | None = None,
+                 progress: ProgressSink | None = None,
                  quality: QualityHook | None = None,
                  operator: Callable[[str], bool] | None = None) -> None:
         self.arm, self.camera, self.sync = arm, camera, sync
         self.recorder, self.clock, self.capture_cfg = recorder, clock, capture
-        self.exposure = exposure
         self.progress = progress or NullProgress()
         self.quality = quality
         self.operator = operator or (lambda message: False)
@@ -172,13 +181,11 @@ class Orchestrator:
         self._record_state(state)
         return state
 
-    def _capture(self, n: int, commanded: Pose, state: ArmState,
-                 exposure: ExposureSettings | None = None, role: str = "planned"
+    def _capture(self, n: int, commanded: Pose, state: ArmState, role: str = "planned"
                  ) -> CapturedFile:
         """Capture at pose ``n`` with retries. ``role``: planned, recapture or inserted (a
         closed-loop extra view between poses). Raises CaptureFailed, CardFull."""
         attempts = self.capture_cfg.retries + 1
-        exposure = exposure or self.exposure
         last: BaseException | None = None
         for _ in range(attempts):
             # Attempt numbers run on across retries, recaptures and inserted views of a pose,
@@ -202,7 +209,7 @@ class Orchestrator:
             preview = preview_of(captured.data) if self.capture_cfg.preview else None
             self.recorder.record_capture(
                 n, attempt, captured, state, commanded, self.arm.tool_offset,
-                exposure.model_dump(mode="json"), exposure_ns,
+                self.camera.exposure.model_dump(mode="json"), exposure_ns,
                 "sync_box" if sync_ns is not None else "camera", preview, role)
             self._last_status = f"pose {n}: ok ({len(captured.data) / 1e6:.1f} MB)"
             self._quality_call("after_capture", n, attempt, captured, state)
@@ -212,8 +219,7 @@ class Orchestrator:
     def _recover_camera(self, error: CameraError) -> None:
         if isinstance(error, CameraDisconnected) and self.capture_cfg.reconnect_camera:
             self.camera.disconnect()
-            self.camera.connect()  # raises CameraNotFound etc. when it is really gone
-            self.camera.apply_settings(self.exposure)
+            self.camera.connect()  # raises CameraNotFound etc.; re-applies the exposure
             self.recorder.record_event("camera_reconnected", str(error))
 
     # ---- closed loop ---------------------------------------------------------------------
@@ -226,16 +232,26 @@ class Orchestrator:
             if target is not None:
                 self._move(n, target)  # zero-length for a recapture where the arm already is
                 state = self._settle()
-                if action.exposure is not None:
-                    self.camera.apply_settings(action.exposure)
                 role = "recapture" if action.kind == "recapture" else "inserted"
-                self._capture(n, target, state, action.exposure, role=role)
-                if action.exposure is not None:
-                    self.camera.apply_settings(self.exposure)
+                if action.exposure_scale is None:
+                    self._capture(n, target, state, role=role)
+                else:
+                    self._capture_scaled(n, target, state, role, action.exposure_scale)
             action = self._quality_call("next_action", n)
         if action is not None:
             self.recorder.record_decision(n, "stop", action.reason)
         return action
+
+    def _capture_scaled(self, n: int, target: Pose, state: ArmState, role: str,
+                        shutter_scale: float) -> None:
+        """One capture with the shutter time scaled, then the camera's exposure restored."""
+        nominal = self.camera.exposure
+        self.camera.apply_settings(nominal.model_copy(
+            update={"shutter_s": nominal.shutter_s * shutter_scale}))
+        try:
+            self._capture(n, target, state, role=role)
+        finally:
+            self.camera.apply_settings(nominal)
 
     def _quality_call(self, method: str, *args: object) -> QualityAction | None:
         """Call the quality check; if it fails, record why and go on capturing without it

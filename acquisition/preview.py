@@ -12,7 +12,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from rlff.lfr import LfrFile, LfrFormatError, read_lfr
+from rlff.lytro.container import LfrFile, LfrFormatError, read_lfr
 
 MIN_THUMBNAIL_PX = 64  # smaller ones are placeholders
 MAX_PREVIEW_WIDTH_PX = 800

@@ -22,17 +22,15 @@ import multiprocessing
 import queue
 import threading
 import time
-from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
 from acquisition.config import ConfigError, QualitySection, SessionConfig
-from acquisition.orchestrator import ProgressSink, QualityAction, QualityHook
+from acquisition.orchestrator import ProgressSink, QualityAction
 from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
 from acquisition.recorder import SessionRecorder
 from drivers.base import ArmState, CapturedFile
-from drivers.settings import ExposureSettings
 from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
 from rlff.sfm import IncrementalSfM, SfmOptions
@@ -117,10 +115,8 @@ class QualityChecker:
 
     def __init__(self, q: QualitySection, calibration_tar: bytes,
                  recorder: SessionRecorder | None = None,
-                 exposure: ExposureSettings | None = None,
                  progress: ProgressSink | None = None) -> None:
         self.q, self.recorder, self.progress = q, recorder, progress
-        self.exposure = exposure or ExposureSettings()
         self.verdicts: list[Verdict] = []
         self._pool = ProcessPoolExecutor(
             q.workers, mp_context=multiprocessing.get_context("spawn"),
@@ -244,18 +240,15 @@ class QualityChecker:
                     and a.attempt == self._latest.get(a.pose_index):
                 self._recaptures[a.pose_index] = self._recaptures.get(a.pose_index, 0) + 1
                 self._extra += 1
-                exposure = None
-                if v.reason.startswith("saturated"):
-                    exposure = self.exposure.model_copy(update={
-                        "shutter_s": self.exposure.shutter_s * q.recapture_exposure_scale})
+                scale = q.recapture_exposure_scale if v.reason.startswith("saturated") else None
                 if a.pose_index == pose_index:
                     self._next_role = "recapture"
                     return QualityAction("recapture", f"pose {a.pose_index} attempt "
-                                         f"{a.attempt} failed: {v.reason}", None, exposure)
+                                         f"{a.attempt} failed: {v.reason}", None, scale)
                 self._next_role = "inserted"
                 return QualityAction("insert", f"re-capture pose {a.pose_index} (arm has moved "
                                      f"on) after attempt {a.attempt} failed: {v.reason}",
-                                     v.arm_pose, exposure)
+                                     v.arm_pose, scale)
             model_exists = v.model_n_frames > 0
             if q.densify_on_unregistered and budget and not v.registered and model_exists \
                     and a.role == "planned" and a.pose_index not in self._inserted_for \
@@ -293,35 +286,32 @@ class QualityChecker:
 
 
 # ---- wiring ---------------------------------------------------------------------------------
-QualityStarter = Callable[[SessionRecorder], QualityHook]
-QualityFactory = Callable[[bytes | None], QualityStarter]
+class QualityPlan:
+    """The on-line check a session will run (:class:`acquisition.orchestrator.QualityPlan`)."""
+
+    def __init__(self, q: QualitySection, progress: ProgressSink | None = None) -> None:
+        self.q, self.progress = q, progress
+
+    def calibration(self, from_camera: bytes | None) -> bytes:
+        """The white images to decode with: the camera's, else ``quality.calibration_archive``.
+        Raises ConfigError when there are none (before the session file exists)."""
+        if from_camera is not None:
+            return from_camera
+        archive = self.q.calibration_archive
+        if archive is not None:
+            if not archive.is_file():
+                raise ConfigError(f"quality.calibration_archive {archive} does not exist")
+            return archive.read_bytes()
+        raise ConfigError("quality.enabled = true but the camera gave no calibration "
+                          "archive and quality.calibration_archive is not set; set it to "
+                          "the camera's caldata tar, or set quality.enabled: false")
+
+    def start(self, calibration_tar: bytes, recorder: SessionRecorder) -> QualityChecker:
+        """Start the worker processes and the SfM thread; returns the orchestrator's hook."""
+        return QualityChecker(self.q, calibration_tar, recorder, self.progress)
 
 
-def quality_factory_for(config: SessionConfig, progress: ProgressSink | None = None
-                        ) -> QualityFactory | None:
-    """None when the check is off; else a two-step factory the session calls with the camera's
-    calibration archive *before* it creates the session file (so a missing calibration costs
-    no file), and whose result it calls with the recorder.
-
-    Raises ConfigError (from the first step) when neither the camera nor
-    ``quality.calibration_archive`` provides white images.
-    """
-    if not config.quality.enabled:
-        return None
-    q = config.quality
-
-    def prepare(calibration: bytes | None) -> QualityStarter:
-        tar = calibration
-        if tar is None and q.calibration_archive is not None:
-            if not q.calibration_archive.is_file():
-                raise ConfigError(f"quality.calibration_archive {q.calibration_archive} "
-                                  "does not exist")
-            tar = q.calibration_archive.read_bytes()
-        if tar is None:
-            raise ConfigError("quality.enabled = true but the camera gave no calibration "
-                              "archive and quality.calibration_archive is not set; set it to "
-                              "the camera's caldata tar, or set quality.enabled: false")
-        return lambda recorder: QualityChecker(q, tar, recorder, config.camera.exposure,
-                                               progress)
-
-    return prepare
+def quality_plan_for(config: SessionConfig, progress: ProgressSink | None = None
+                     ) -> QualityPlan | None:
+    """The session's quality check, or None when ``quality.enabled`` is off."""
+    return QualityPlan(config.quality, progress) if config.quality.enabled else None

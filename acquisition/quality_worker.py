@@ -1,7 +1,9 @@
 """The part of the on-line quality check that runs in worker processes: decode + extract.
 
-:func:`analyse_capture` turns one capture's LFR bytes into everything the closed loop needs to
-judge the picture and to register it (the SfM features of the chosen method), without touching
+:func:`analyse_capture` turns one capture's LFR bytes, through the one per-capture analysis
+:func:`rlff.analysis.analyse_lfr` that ``check`` uses too, into everything the closed loop
+needs to judge the picture and to register it (the SfM features of the chosen method), without
+touching
 the COLMAP model (that stays in the main process, see :mod:`acquisition.quality`). It runs in a
 ``concurrent.futures.ProcessPoolExecutor`` whose workers were started with
 :func:`init_worker`, so the calibration archive (white images, several MB) crosses the process
@@ -12,17 +14,14 @@ Everything returned is plain data (numpy arrays, dataclasses) so it pickles back
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass, field
 
-import cv2
 import numpy as np
 
-from rlff.calibration import CalibrationStore
-from rlff.decode import decode_raw, output_shape, unpack_capture
-from rlff.features import RLFFSet, extract_rlff
-from rlff.lfr import read_lfr
-from rlff.sfm_features import FrameFeatures, frame_features
+from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.features import RLFFSet
+from rlff.lytro.calibration import CalibrationStore
+from rlff.sfm.features import FrameFeatures
 
 _STORE: CalibrationStore | None = None
 _STORE_SHA: str | None = None
@@ -87,11 +86,6 @@ def init_worker(calibration_tar: bytes | None) -> None:
     _STORE_SHA = _STORE.sha256
 
 
-def saturated_fraction(raw: np.ndarray, white_level: float) -> float:
-    """Share of raw sensor pixels at (or within 1 DN of) the white level, in [0, 1]."""
-    return float(np.count_nonzero(raw >= white_level - 1)) / raw.size
-
-
 def _output_buffer(shape: tuple[int, ...]) -> np.ndarray:
     """One light-field buffer per worker, reused by every decode (a full-size Illum LF is
     0.7 GB: allocating and first-touching it each time costs more than the remaps)."""
@@ -99,12 +93,6 @@ def _output_buffer(shape: tuple[int, ...]) -> np.ndarray:
     if _BUFFER is None or _BUFFER.shape != shape:
         _BUFFER = np.empty(shape, np.float32)
     return _BUFFER
-
-
-def sharpness(image: np.ndarray) -> float:
-    """Variance of the Laplacian of a grey image with values in [0, 1] (blur measure)."""
-    g = np.asarray(image, np.float32)
-    return float(cv2.Laplacian(g, cv2.CV_32F, ksize=3).var())
 
 
 def analyse_capture(job: AnalysisJob, keep_rlff: bool = False) -> CaptureAnalysis:
@@ -118,32 +106,13 @@ def analyse_capture(job: AnalysisJob, keep_rlff: bool = False) -> CaptureAnalysi
         raise QualityWorkerError(
             "the quality worker has no calibration archive: the session recorded none "
             "(calibration/caldata.tar) and quality.calibration_archive is not set")
-    out = CaptureAnalysis(job.pose_index, job.attempt, job.role)
-    t0 = time.perf_counter()
-    try:
-        # the download's SHA-1s were checked by the driver and the bytes are unchanged since
-        raw, info = unpack_capture(read_lfr(job.lfr, verify=False))
-        out.saturated_fraction = saturated_fraction(raw, info.white_level)
-        cal = _STORE.for_frame(info)
-        lf = decode_raw(raw, info, cal, out=_output_buffer(output_shape(cal)))
-    except (ValueError, KeyError) as e:  # LfrFormatError, DecodeError, calibration errors
-        out.error = f"cannot decode: {type(e).__name__}: {e}"
-        out.decode_s = time.perf_counter() - t0
-        return out
-    t1 = time.perf_counter()
-    out.decode_s = t1 - t0
-    gray = lf.gray()
-    out.sharpness = sharpness(gray.central_view())
-    try:
-        rlff = extract_rlff(lf, job.rlff_mode)  # also for SIFT methods: the refracted share
-        out.features = frame_features(lf, job.method, rlff, refracted=job.refracted)
-    except ValueError as e:  # RLFFError, numpy LinAlgError: one bad picture, not the session
-        out.error = f"feature extraction failed: {type(e).__name__}: {e}"
-        out.extract_s = time.perf_counter() - t1
-        return out
-    out.n_rlff = len(rlff)
-    out.n_refracted = int(np.count_nonzero(rlff.refracted))
-    out.n_keypoints = out.features.views[0].n
-    out.rlff = rlff if keep_rlff else None
-    out.extract_s = time.perf_counter() - t1
-    return out
+    settings = AnalysisSettings((job.method,), job.rlff_mode, job.refracted)
+    # the download's SHA-1s were checked by the driver and the bytes are unchanged since
+    r = analyse_lfr(job.lfr, _STORE, settings, verify=False, buffer=_output_buffer)
+    features = r.features.get(job.method)
+    return CaptureAnalysis(
+        job.pose_index, job.attempt, job.role, n_rlff=r.n_rlff, n_refracted=r.n_refracted,
+        n_keypoints=features.views[0].n if features is not None else 0,
+        saturated_fraction=r.saturated_fraction, sharpness=r.sharpness, decode_s=r.decode_s,
+        extract_s=r.extract_s, error=r.error, features=features,
+        rlff=r.rlff if keep_rlff and not r.error else None)

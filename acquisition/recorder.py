@@ -26,12 +26,12 @@ from drivers.base import ArmState, CapturedFile
 from drivers.clock import Clock
 from rlff import session_format as sf
 from rlff.geometry import Pose
-from rlff.lfr import sha256_hex
+from rlff.lytro.container import sha256_hex
 
 _ATTACHMENT_OPCODE = 0x09
 
 
-class _StreamingWriter(Writer):
+class StreamingWriter(Writer):
     """mcap Writer plus an attachment path that streams the payload straight to the file."""
 
     def __init__(self, stream: BinaryIO) -> None:
@@ -73,7 +73,7 @@ class SessionRecorder:
         self._fsync = fsync
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file: BinaryIO = open(self.path, "xb")  # noqa: SIM115 - closed in close()
-        self._writer = _StreamingWriter(self._file)
+        self._writer = StreamingWriter(self._file)
         self._writer.start(profile="", library="rlff-capture")
         self._channels: dict[str, int] = {}
         self._seq: dict[str, int] = {}

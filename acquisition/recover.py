@@ -15,7 +15,7 @@ from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from acquisition.recorder import _StreamingWriter
+from acquisition.recorder import StreamingWriter
 from rlff.session_format import is_complete
 
 
@@ -51,7 +51,7 @@ def recover(path: str | Path, out: str | Path | None = None) -> RecoveryReport:
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     with src.open("rb") as fin, open(dst, "xb") as fout:
-        writer = _StreamingWriter(fout)
+        writer = StreamingWriter(fout)
         writer.start(profile="", library="rlff-capture recover")
         try:
             for record in StreamReader(fin, skip_magic=False, validate_crcs=True).records:

@@ -21,17 +21,16 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from rlff import session_format as sf  # noqa: E402
-from rlff.calibration import CalibrationStore  # noqa: E402
-from rlff.decode import decode_lfr  # noqa: E402
-from rlff.features import RLFFSet, extract_rlff  # noqa: E402
+from rlff.analysis import AnalysisSettings, analyse_lfr  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
+from rlff.lytro.calibration import CalibrationStore  # noqa: E402
 from rlff.metrics import (  # noqa: E402
     DegenerateAlignmentError,
     align_trajectory,
     running_trajectory_error,
     scene_metrics,
 )
-from rlff.sfm import METHODS, SfmOptions, frame_features, reconstruct  # noqa: E402
+from rlff.sfm import METHODS, SfmOptions, reconstruct  # noqa: E402
 
 
 class CheckError(ValueError):
@@ -95,23 +94,21 @@ def check_session(path: str | Path, methods: tuple[str, ...] = METHODS, rlff_mod
     if sf.CALIBRATION_ATTACHMENT not in s.attachment_names:
         raise CheckError(f"{path} has no {sf.CALIBRATION_ATTACHMENT}; cannot decode")
     store = CalibrationStore(s.attachment(sf.CALIBRATION_ATTACHMENT))
-    lfs, rlffs, arm = [], [], []
+    settings = AnalysisSettings(tuple(methods), rlff_mode, refracted)
+    analyses, arm = [], []
     warnings: list[str] = []
     for c in captures:
-        lf = decode_lfr(s.attachment(c.attachment), store)
-        lfs.append(lf)
-        try:
-            rlffs.append(extract_rlff(lf, rlff_mode))
-        except ValueError as e:  # RLFFError, LinAlgError: this capture gets no RLFF
-            warnings.append(f"pose {c.pose_index} attempt {c.attempt}: RLFF extraction "
-                            f"failed ({type(e).__name__}: {e})")
-            rlffs.append(RLFFSet.empty())
+        a = analyse_lfr(s.attachment(c.attachment), store, settings)
+        if a.error:
+            warnings.append(f"pose {c.pose_index} attempt {c.attempt}: {a.error}")
+        if a.error.startswith("cannot decode"):
+            continue
+        analyses.append(a)
         arm.append(c.measured_pose)
-    refr = [float(np.mean(r.refracted)) if len(r) else math.nan for r in rlffs]
+    refr = [a.refracted_fraction for a in analyses]
     results = []
     for method in methods:
-        frames = [frame_features(lf, method, r, refracted=refracted)
-                  for lf, r in zip(lfs, rlffs, strict=True)]
+        frames = [a.features[method] for a in analyses]
         res = reconstruct(frames, options)
         m = scene_metrics(res)
         traj = res.trajectory()

@@ -12,14 +12,14 @@ import contextlib
 import datetime as dt
 import subprocess
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from acquisition.backends import build_hardware
 from acquisition.config import SessionConfig
-from acquisition.orchestrator import Orchestrator, ProgressSink, QualityHook, SessionResult
+from acquisition.hardware import build_hardware
+from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
 from acquisition.recorder import SessionRecorder
 from drivers.clock import Clock, SystemClock
 from rlff import session_format as sf
@@ -89,20 +89,30 @@ def check_resumable(config: SessionConfig, contents: sf.SessionContents) -> None
                               "recorded with")
 
 
-def run_session(config: SessionConfig, out_dir: Path | None = None,
-                resume: Path | None = None, clock: Clock | None = None,
-                progress: ProgressSink | None = None,
-                quality_factory: Callable[[bytes | None],
-                                          Callable[[SessionRecorder], QualityHook]]
-                | None = None,
-                operator: Callable[[str], bool] | None = None) -> SessionOutcome:
+@dataclass(frozen=True)
+class SessionRuntime:
+    """What a session needs besides its config: where the file goes (``out_dir``, default
+    ``session.output_dir``), the file to ``resume``, the clock, the progress display, the
+    on-line quality check (``acquisition.quality.quality_plan_for``) and the operator prompt."""
+
+    out_dir: Path | None = None
+    resume: Path | None = None
+    clock: Clock = field(default_factory=SystemClock)
+    progress: ProgressSink | None = None
+    quality: QualityPlan | None = None
+    operator: Callable[[str], bool] | None = None
+
+
+def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
+                ) -> SessionOutcome:
     """Run (or resume) a session; blocks until it ends. Returns the file and the result.
 
-    Raises ResumeError / SessionFileError for a bad ``resume`` file, DriverError when the
-    hardware cannot be connected, ConfigError when the quality check has no calibration — all
-    before anything moves or any file is created.
+    Raises ResumeError / SessionFileError for a bad ``runtime.resume`` file, DriverError when
+    the hardware cannot be connected, ConfigError when the quality check has no calibration —
+    all before anything moves or any file is created.
     """
-    clock = clock or SystemClock()
+    rt = runtime or SessionRuntime()
+    clock, resume, out_dir = rt.clock, rt.resume, rt.out_dir
     poses = config.poses()
     previous = sf.read_session(resume) if resume else None
     if previous is not None:
@@ -115,13 +125,12 @@ def run_session(config: SessionConfig, out_dir: Path | None = None,
         # half-empty session file. Leaving this block stops the arm and disconnects.
         for device in (arm, camera, sync):
             hw.enter_context(device)
-        camera.apply_settings(config.camera.exposure)
         info = camera.info()
         calibration = camera.calibration_archive()
         if calibration is None and previous is not None and \
                 sf.CALIBRATION_ATTACHMENT in previous.attachment_names:
             calibration = previous.attachment(sf.CALIBRATION_ATTACHMENT)
-        start_quality = quality_factory(calibration) if quality_factory else None
+        quality_tar = rt.quality.calibration(calibration) if rt.quality else None
         path = resumed_path(resume, out_dir) if resume else session_path(config, out_dir, clock)
         recorder = SessionRecorder(path, clock)
         try:
@@ -137,9 +146,10 @@ def run_session(config: SessionConfig, out_dir: Path | None = None,
                 recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
                                 calibration)
             recorder.checkpoint()
-            quality = start_quality(recorder) if start_quality else None
+            quality = rt.quality.start(quality_tar, recorder) \
+                if rt.quality and quality_tar is not None else None
             orchestrator = Orchestrator(arm, camera, sync, recorder, clock, config.capture,
-                                        config.camera.exposure, progress, quality, operator)
+                                        rt.progress, quality, rt.operator)
             try:
                 result = orchestrator.run(poses, skip, attempts)
             finally:

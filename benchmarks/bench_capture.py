@@ -30,11 +30,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acquisition.config import parse_config  # noqa: E402
 from acquisition.recorder import SessionRecorder  # noqa: E402
-from acquisition.session import run_session  # noqa: E402
+from acquisition.session import SessionRuntime, run_session  # noqa: E402
 from drivers.base import ArmState, CapturedFile  # noqa: E402
 from drivers.clock import ManualClock  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
-from rlff.lfr import write_lfr  # noqa: E402
+from rlff.lytro.container_write import write_lfr  # noqa: E402
 
 ILLUM_W, ILLUM_H = 7728, 5368
 
@@ -74,7 +74,8 @@ def bench_overhead(n_captures: int, tmp: Path) -> list[float]:
     for k in range(len(files), n_captures):
         (lfr_dir / f"IMG_{k:04d}.LFR").write_bytes(files[k % len(files)].read_bytes())
     progress = TimingProgress()
-    run_session(config, tmp / "out", clock=ManualClock(), progress=progress)
+    run_session(config, runtime=SessionRuntime(
+        out_dir=tmp / "out", clock=ManualClock(), progress=progress))
     return np.diff(progress.stamps).tolist()
 
 

@@ -32,10 +32,10 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.reference_decoder import reference_decode
-from rlff.calibration import Calibration
-from rlff.decode import decode_lfr, plan_for
 from rlff.lightfield import LightField
-from sim.lenslet import LensletCamera, LensletSettings
+from rlff.lytro.calibration import Calibration
+from rlff.lytro.decode import decode_lfr, plan_for
+from sim.world.lenslet import LensletCamera, LensletSettings
 
 TARGET_S = 1.5
 
@@ -76,9 +76,9 @@ def _rss_gb() -> float:
 
 def _stages(lfr: bytes, cal: Calibration) -> None:
     """Wall time of each stage of one decode (same calls as decode_lfr)."""
-    from rlff.decode import _devignette, _resample, frame_info
-    from rlff.lfr import read_lfr
-    from rlff.packing import unpack
+    from rlff.lytro.container import read_lfr
+    from rlff.lytro.decode import devignette, frame_info, resample
+    from rlff.lytro.packing import unpack
 
     t = [time.perf_counter()]
     f = read_lfr(lfr)
@@ -88,9 +88,9 @@ def _stages(lfr: bytes, cal: Calibration) -> None:
                  info.endianness)
     t.append(time.perf_counter())
     plan = plan_for(cal)
-    _devignette(raw, plan.gain, info.upper_left_pixel, info.black_level, 1.0)
+    devignette(raw, plan.gain, info.upper_left_pixel, info.black_level, 1.0)
     t.append(time.perf_counter())
-    _resample(plan, raw, plan.gain, info.upper_left_pixel, info.black_level)
+    resample(plan, raw, plan.gain, info.upper_left_pixel, info.black_level)
     t.append(time.perf_counter())
     d = np.diff(t)
     print(f"stages of one decode: read LFR {d[0]:.3f} s, unpack {d[1]:.3f} s, devignette + "

@@ -18,11 +18,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from adb_shell.auth.keygen import keygen  # noqa: E402
 
 from drivers.clock import SystemClock  # noqa: E402
-from drivers.illum import IllumCamera, IllumSettings  # noqa: E402
-from drivers.sync_box import SerialSyncBox, SerialSyncSettings  # noqa: E402
-from rlff.lfr import write_lfr  # noqa: E402
-from sim.adb_emulator import make_illum_usb  # noqa: E402
-from sim.fake_sync_box import FakeSyncBox  # noqa: E402
+from drivers.illum.camera import IllumCamera, IllumSettings  # noqa: E402
+from drivers.sync_box.box import SerialSyncBox, SerialSyncSettings  # noqa: E402
+from rlff.lytro.container_write import write_lfr  # noqa: E402
+from sim.emulators.adb_emulator import make_illum_usb  # noqa: E402
+from sim.emulators.fake_sync_box import FakeSyncBox  # noqa: E402
 
 
 def bench_download(size_mb: float, maxdata: int, key: Path) -> float:

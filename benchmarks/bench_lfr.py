@@ -19,8 +19,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a source checkout
 
-from rlff.lfr import read_lfr, write_lfr  # noqa: E402
-from rlff.packing import (  # noqa: E402
+from rlff.lytro.container import read_lfr  # noqa: E402
+from rlff.lytro.container_write import write_lfr  # noqa: E402
+from rlff.lytro.packing import (  # noqa: E402
     pack_10bit_le,
     pack_12bit_be,
     unpack_10bit_le,

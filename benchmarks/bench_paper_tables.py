@@ -20,10 +20,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from rlff.calibration import CalibrationStore  # noqa: E402
-from rlff.decode import decode_lfr  # noqa: E402
 from rlff.features import extract_rlff  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
+from rlff.lytro.calibration import CalibrationStore  # noqa: E402
+from rlff.lytro.decode import decode_lfr  # noqa: E402
 from rlff.metrics import pass_rate, running_trajectory_error, scene_metrics  # noqa: E402
 from rlff.sfm import METHODS, SfmOptions, frame_features, reconstruct  # noqa: E402
 
@@ -53,8 +53,8 @@ def poses_for(motion: str, n: int) -> list[Pose]:
 
 def run_sequence(obj: str, motion: str, n: int, seed: int,
                  priors: bool = False, refracted: str = "ends") -> dict[str, tuple]:
-    from sim.scene import SceneSettings
-    from sim.world import SimWorld
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
 
     scene = SceneSettings.model_validate({
         "seed": seed, "refractive_objects": OBJECTS[obj],

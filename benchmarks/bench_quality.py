@@ -30,9 +30,9 @@ def main() -> None:
     ap.add_argument("--method", default="rlff-mono")
     ap.add_argument("--full", action="store_true", help="full-size Illum sensor (slow render)")
     args = ap.parse_args()
-    from sim.lenslet import LensletSettings
-    from sim.scene import SceneSettings
-    from sim.world import SimWorld
+    from sim.world.lenslet import LensletSettings
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
 
     lenslet = LensletSettings.full_illum(calibration_steps=[(0, 0)]) if args.full else \
         LensletSettings(calibration_steps=[(0, 0)])

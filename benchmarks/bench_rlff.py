@@ -35,9 +35,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 import rlff_synth as rs  # noqa: E402
 
 from rlff.features import RLFFSet, extract_rlff  # noqa: E402
+from rlff.features.estimate import make_options  # noqa: E402
+from rlff.features.fast import extract_fast  # noqa: E402
 from rlff.lightfield import LightField  # noqa: E402
-from rlff.rlff_estimate import make_options  # noqa: E402
-from rlff.rlff_fast import extract_fast  # noqa: E402
 
 
 def make_lf(n_views: int, n_rows: int, n_cols: int) -> tuple[rs.SynthScene, LightField]:

@@ -52,8 +52,8 @@ def synthetic(n_views: int) -> None:
 
 def simworld(n_views: int) -> None:
     from rlff.features import extract_rlff
-    from sim.scene import SceneSettings
-    from sim.world import SimWorld
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
 
     settings = SceneSettings()
     world = SimWorld(settings)

@@ -13,14 +13,14 @@ import os
 import time
 from collections.abc import Callable
 
-from sim.scene import (
+from sim.world.scene import (
     GlassCylinderSettings,
     GlassSphereSettings,
     SceneSettings,
     SimCameraModel,
     ToricLensSettings,
 )
-from sim.world import SimWorld
+from sim.world.simworld import SimWorld
 
 
 def best_of(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
@@ -62,7 +62,7 @@ def main() -> None:
     print(f"{'ground truth (default scene)':<40s} wall {t_gt:6.3f} s  "
           f"({len(default.ground_truth(pose))} features)")
     t_cap, c_cap = best_of(lambda: default.capture_lfr(pose), 1)
-    print(f"{'capture_lfr (sim.lenslet, default)':<40s} wall {t_cap:6.3f} s  cpu {c_cap:6.3f} s")
+    print(f"{'capture_lfr (lenslet model, default)':<40s} wall {t_cap:6.3f} s  cpu {c_cap:6.3f} s")
 
     big_cam = SimCameraModel(n_views=(13, 13), n_pixels=(256, 256))
     objects = {
@@ -83,7 +83,7 @@ def main() -> None:
 def bench_full_illum(pose: object) -> None:
     """Full-size Illum (7728 x 5368) lenslet raw image of the default scene + its white image:
     target under 60 s."""
-    from sim.lenslet import LensletSettings
+    from sim.world.lenslet import LensletSettings
 
     lenslet = LensletSettings.full_illum(calibration_steps=[(0, 0)])
     world = SimWorld(SceneSettings(lenslet=lenslet))

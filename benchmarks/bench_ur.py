@@ -9,9 +9,9 @@ import time
 import numpy as np
 
 from drivers.clock import SystemClock
-from drivers.ur_arm import URArm
-from drivers.ur_settings import URArmSettings
-from sim.ur_emulator_process import UREmulatorProcess
+from drivers.ur.arm import URArm
+from drivers.ur.settings import URArmSettings
+from sim.emulators.ur_emulator_process import UREmulatorProcess
 
 
 def _child_cpu_s(pid: int) -> float:

@@ -1,6 +1,6 @@
 """A straightforward per-lenslet decoder, written the obvious way, as a speed/accuracy baseline.
 
-Same maths as :mod:`rlff.decode` (devignette, demosaic, sample every lenslet's n x n patch,
+Same maths as :mod:`rlff.lytro.decode` (devignette, demosaic, sample every lenslet's n x n patch,
 interpolate hex rows onto the rectangular grid) but with Python loops over lenslets and
 output pixels instead of vectorised ``cv2.remap`` calls.
 """
@@ -10,9 +10,9 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from rlff.calibration import Calibration
-from rlff.decode import _BAYER, SamplingGeometry, default_n_views
-from rlff.lfio import FrameInfo
+from rlff.lytro.calibration import Calibration
+from rlff.lytro.decode import BAYER, SamplingGeometry, default_n_views
+from rlff.lytro.metadata import FrameInfo
 
 
 def _bilinear(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -32,7 +32,7 @@ def reference_decode(raw: np.ndarray, info: FrameInfo, cal: Calibration) -> np.n
     span = np.maximum(span, 0.05 * np.percentile(span, 99.5))
     devig = (raw.astype(np.float64) - info.black_level) / span
     scaled = np.clip(devig * 16384, 0, 65535).astype(np.uint16)
-    rgb = cv2.cvtColor(scaled, _BAYER[info.upper_left_pixel]).astype(np.float32) / 16384
+    rgb = cv2.cvtColor(scaled, BAYER[info.upper_left_pixel]).astype(np.float32) / 16384
     s = geom.S()
     jj, ii = np.mgrid[0:n, 0:n].astype(float)
     off = (ii[..., None] * s[2:4, 0] + jj[..., None] * s[2:4, 1] + s[2:4, 4])  # (J, I, 2)

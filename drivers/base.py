@@ -178,10 +178,23 @@ class LightFieldCamera(_Connectable):
     def __init__(self, settings: CameraSettings, clock: Clock) -> None:
         self.settings = settings
         self.clock = clock
+        self._exposure = settings.exposure
+
+    @property
+    def exposure(self) -> ExposureSettings:
+        """The exposure settings in force: the config's until :meth:`apply_settings` changes
+        them. The camera owns this value; ``connect`` (re)applies it."""
+        return self._exposure
+
+    def apply_settings(self, exposure: ExposureSettings) -> None:
+        """Send exposure settings to the camera; on success they become :attr:`exposure`.
+        Blocks for the device round trips. Raises CameraError."""
+        self._send_exposure(exposure)
+        self._exposure = exposure
 
     @abstractmethod
-    def apply_settings(self, exposure: ExposureSettings) -> None:
-        """Send exposure settings to the camera. Raises CameraError."""
+    def _send_exposure(self, exposure: ExposureSettings) -> None:
+        """Backend hook: send ``exposure`` to the device. Raises CameraError."""
 
     @abstractmethod
     def capture(self, timeout_s: float | None = None) -> CapturedFile:

@@ -23,17 +23,23 @@ from drivers.errors import BackendNotFound
 from drivers.settings import ArmSettings, CameraSettings, SyncSettings
 
 T = TypeVar("T")
+S = TypeVar("S")
 Factory = Callable[[Any, "BuildContext"], T]
 
 
-@dataclass
+@dataclass(frozen=True)
 class BuildContext:
-    """What a backend may need besides its settings. ``sim_world`` is the simulated world
-    shared by the fake arm and camera (None on real hardware); typed loosely because
-    ``drivers`` must not import ``sim``."""
+    """What a backend may need besides its settings: the clock, and shared objects looked up
+    by type with :meth:`get` (the simulated rig that the fake arm and camera share, a USB bus
+    override for the Illum driver). ``drivers`` defines no simulator types; each backend asks
+    for the type it knows."""
 
     clock: Clock
-    sim_world: Any = None
+    shared: tuple[object, ...] = ()
+
+    def get(self, cls: type[S]) -> S | None:
+        """The shared object of type ``cls``, or None when the session has none."""
+        return next((o for o in self.shared if isinstance(o, cls)), None)
 
 
 @dataclass(frozen=True)

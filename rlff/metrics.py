@@ -1,6 +1,6 @@
 """Evaluation metrics of SfM runs (definitions of Tsai et al., RA-L 2021, after LiFF).
 
-Per scene (one :class:`rlff.sfm_mapping.SfmResult`), :func:`scene_metrics`:
+Per scene (one :class:`rlff.sfm.mapping.SfmResult`), :func:`scene_metrics`:
 
 * ``converged``: all images registered in one model; over scenes, :func:`pass_rate` (%).
 * ``features_per_image``: keypoints per image; ``putative_per_image`` / ``inliers_per_image``:
@@ -65,7 +65,7 @@ def match_metrics(n_features: Sequence[int], n_putative: Sequence[int],
 
 
 def scene_metrics(result: object) -> SceneMetrics:
-    """Metrics of an :class:`rlff.sfm_mapping.SfmResult` (duck-typed)."""
+    """Metrics of an :class:`rlff.sfm.mapping.SfmResult` (duck-typed)."""
     frames = result.frames  # type: ignore[attr-defined]
     method = frames[0].features.method if frames else ""
     count_scale = 0.5 if method.startswith("rlff") else 1.0

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.cmd_check import session_files
+from acquisition.commands.check import session_files
 from acquisition.report import (
     COLUMNS,
     MethodResult,

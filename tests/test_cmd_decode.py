@@ -10,20 +10,21 @@ import pytest
 
 from acquisition.cli import main
 from acquisition.config import parse_config
-from acquisition.session import run_session
+from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from rlff import session_format as sf
 from rlff.lfio import read_eslf
-from rlff.lfr import read_lfr, write_lfr
 from rlff.lightfield import LightField
-from sim.fake_camera import FakeCamera
-from sim.lenslet import LensletCamera, LensletSettings
+from rlff.lytro.container import read_lfr
+from rlff.lytro.container_write import write_lfr
+from sim.fakes.camera import FakeCamera
+from sim.world.lenslet import LensletCamera, LensletSettings
 from tests.conftest import sim_config
 
 
 def _session(out_dir: Path, **sections: dict) -> Path:
     config = parse_config(sim_config(out_dir, **sections))
-    return run_session(config, out_dir, clock=ManualClock()).path
+    return run_session(config, runtime=SessionRuntime(out_dir=out_dir, clock=ManualClock())).path
 
 
 @pytest.fixture(scope="module")

@@ -10,9 +10,9 @@ import pytest
 import tests.rlff_synth as rs
 from acquisition.cli import main
 from rlff.features import RLFFSet
-from sim.lenslet import LensletSettings
-from sim.scene import SceneSettings
-from sim.world import SimWorld
+from sim.world.lenslet import LensletSettings
+from sim.world.scene import SceneSettings
+from sim.world.simworld import SimWorld
 
 
 @pytest.fixture(scope="module")

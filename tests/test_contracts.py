@@ -21,14 +21,14 @@ from drivers.clock import ManualClock, SystemClock
 from drivers.errors import NotConnectedError, WorkspaceViolation
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES, BuildContext
 from rlff.geometry import Pose
-from rlff.lfr import read_lfr
+from rlff.lytro.container import read_lfr
 from tests.conftest import sim_config
 
 
 # ---- cameras --------------------------------------------------------------------------------
 @contextmanager
 def fake_camera(tmp_path) -> Iterator[LightFieldCamera]:
-    from acquisition.backends import build_hardware
+    from acquisition.hardware import build_hardware
 
     config = parse_config(sim_config(tmp_path))
     arm, camera, _ = build_hardware(config, ManualClock())
@@ -39,7 +39,7 @@ def fake_camera(tmp_path) -> Iterator[LightFieldCamera]:
 
 @contextmanager
 def illum_on_emulator(tmp_path) -> Iterator[LightFieldCamera]:
-    from acquisition.backends import build_hardware
+    from acquisition.hardware import build_hardware
 
     cfg = sim_config(tmp_path, camera=None)
     cfg["camera"] = {"type": "illum", "adb_key_path": str(tmp_path / "key" / "adbkey"),
@@ -108,8 +108,8 @@ def null_box(tmp_path) -> Iterator[SyncBox]:
 
 @contextmanager
 def serial_box_on_pty(tmp_path) -> Iterator[SyncBox]:
-    from drivers.sync_box import SerialSyncSettings
-    from sim.fake_sync_box import FakeSyncBox
+    from drivers.sync_box.box import SerialSyncSettings
+    from sim.emulators.fake_sync_box import FakeSyncBox
 
     clock = SystemClock()
     with FakeSyncBox(clock=clock, offset_us=2.5e6, drift_ppm=100) as box:
@@ -191,9 +191,8 @@ def test_arm_context_exit_stops_and_disconnects(arm_factory, tmp_path):
 
 
 def test_registries_know_every_backend_type():
-    from acquisition.backends import register_all
+    import acquisition.backends  # noqa: F401  (importing it registers every backend)
 
-    register_all()
     assert {"sim", "ur"} <= set(ARMS.types())
     assert {"sim", "illum"} <= set(CAMERAS.types())
     assert {"none", "serial"} <= set(SYNC_BOXES.types())

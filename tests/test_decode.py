@@ -7,12 +7,18 @@ import json
 import numpy as np
 import pytest
 
-from rlff import calibration as calmod
-from rlff.calibration import Calibration, CalibrationStore, NoMatchingWhiteImage, estimate_grid
-from rlff.decode import DecodeError, UnsupportedRawFormat, color_correct, decode_lfr
-from rlff.lfr import read_lfr, write_lfr
-from rlff.packing import pack_12bit_be
-from sim.lenslet import LensletCamera, LensletSettings
+from rlff.lytro import calibration as calmod
+from rlff.lytro.calibration import (
+    Calibration,
+    CalibrationStore,
+    NoMatchingWhiteImage,
+    estimate_grid,
+)
+from rlff.lytro.container import read_lfr
+from rlff.lytro.container_write import write_lfr
+from rlff.lytro.decode import DecodeError, UnsupportedRawFormat, color_correct, decode_lfr
+from rlff.lytro.packing import pack_12bit_be
+from sim.world.lenslet import LensletCamera, LensletSettings
 
 SERIAL = "SIM0000042"
 
@@ -157,8 +163,8 @@ def test_color_correct_applies_ccm_and_gamma(setup) -> None:
 def test_simworld_capture_round_trip_matches_render_rays() -> None:
     """A SimWorld capture (its lenslet model, scene with a toric lens) decoded with the world's
     own caldata archive matches the world's radiance at the decoder's sample rays."""
-    from sim.scene import SceneSettings
-    from sim.world import SimWorld
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
 
     settings = SceneSettings(lenslet=LensletSettings(width_px=640, height_px=448))
     world = SimWorld(settings)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from acquisition.cmd_doctor import diagnose
+from acquisition.commands.doctor import diagnose
 from tests.conftest import sim_config
 
 
@@ -47,7 +47,7 @@ def test_unreachable_robot_reports_closed_ports(tmp_path):
 @pytest.mark.parametrize("local_mode", [False, True])
 def test_robot_modes_read_from_the_emulated_dashboard(tmp_path, local_mode):
     pytest.importorskip("rtde_control")
-    from sim.ur_emulator_process import UREmulatorProcess
+    from sim.emulators.ur_emulator_process import UREmulatorProcess
     from tests.ur_fixtures import next_loopback_host
 
     with UREmulatorProcess(next_loopback_host(), remote_control=not local_mode) as emu:

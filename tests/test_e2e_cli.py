@@ -16,7 +16,7 @@ import yaml
 from mcap.reader import make_reader
 
 from rlff import session_format as sf
-from rlff.lfr import read_lfr, sha256_hex
+from rlff.lytro.container import read_lfr, sha256_hex
 from tests.conftest import REPO_ROOT, sim_config
 
 CLI = [sys.executable, "-m", "acquisition.cli"]

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from acquisition.backends import build_hardware
-from acquisition.session import run_session
+from acquisition.hardware import build_hardware
+from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from drivers.errors import CameraDisconnected, CameraError, CaptureTimeout, CorruptCapture
 from rlff import session_format as sf
@@ -13,9 +13,11 @@ from rlff.geometry import Pose
 
 
 def test_replay_of_a_session_serves_each_pose_its_recorded_picture(make_sim_config, tmp_path):
-    first = run_session(make_sim_config(), tmp_path / "a", clock=ManualClock())
+    first = run_session(make_sim_config(), runtime=SessionRuntime(
+        out_dir=tmp_path / "a", clock=ManualClock()))
     replay = make_sim_config(camera={"source": "replay", "replay_path": str(first.path)})
-    second = run_session(replay, tmp_path / "b", clock=ManualClock())
+    second = run_session(replay, runtime=SessionRuntime(
+        out_dir=tmp_path / "b", clock=ManualClock()))
     a, b = sf.read_session(first.path), sf.read_session(second.path)
     sha = {c.pose_index: c.event["sha256"] for c in a.good_captures}
     assert {c.pose_index: c.event["sha256"] for c in b.good_captures} == sha
@@ -24,7 +26,8 @@ def test_replay_of_a_session_serves_each_pose_its_recorded_picture(make_sim_conf
 
 
 def test_replay_refuses_a_pose_that_was_never_recorded(make_sim_config, tmp_path):
-    first = run_session(make_sim_config(), tmp_path / "a", clock=ManualClock())
+    first = run_session(make_sim_config(), runtime=SessionRuntime(
+        out_dir=tmp_path / "a", clock=ManualClock()))
     config = make_sim_config(camera={"source": "replay", "replay_path": str(first.path)})
     arm, camera, _ = build_hardware(config, ManualClock())
     with arm, camera:
@@ -36,7 +39,8 @@ def test_replay_refuses_a_pose_that_was_never_recorded(make_sim_config, tmp_path
 def test_replay_of_a_folder_serves_files_in_order(make_sim_config, tmp_path):
     folder = tmp_path / "lfr"
     folder.mkdir()
-    first = run_session(make_sim_config(), tmp_path / "a", clock=ManualClock())
+    first = run_session(make_sim_config(), runtime=SessionRuntime(
+        out_dir=tmp_path / "a", clock=ManualClock()))
     s = sf.read_session(first.path)
     for c in s.good_captures:
         (folder / f"IMG_{c.pose_index:04d}.LFR").write_bytes(s.attachment(c.attachment))

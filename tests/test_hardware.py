@@ -15,7 +15,7 @@ import pytest
 
 from drivers.clock import SystemClock
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES, BuildContext
-from rlff.lfr import read_lfr
+from rlff.lytro.container import read_lfr
 
 pytestmark = pytest.mark.hardware
 
@@ -28,7 +28,7 @@ def _env(name: str) -> str:
 
 
 def test_real_ur_reports_pose_and_moves_10mm_up_and_back():
-    from drivers.ur_settings import URArmSettings
+    from drivers.ur.settings import URArmSettings
 
     host = _env("RLFF_UR_HOST")
     probe = URArmSettings(host=host, workspace={"min_m": (-2, -2, -2), "max_m": (2, 2, 2)})
@@ -46,7 +46,7 @@ def test_real_ur_reports_pose_and_moves_10mm_up_and_back():
 
 
 def test_real_illum_captures_a_verified_lfr():
-    from drivers.illum import IllumSettings
+    from drivers.illum.camera import IllumSettings
 
     _env("RLFF_ILLUM")
     with CAMERAS.build(IllumSettings(type="illum"), BuildContext(clock=SystemClock())) as cam:
@@ -58,7 +58,7 @@ def test_real_illum_captures_a_verified_lfr():
 
 
 def test_real_sync_box_answers_and_maps_its_clock():
-    from drivers.sync_box import SerialSyncSettings
+    from drivers.sync_box.box import SerialSyncSettings
 
     port = _env("RLFF_SYNC_PORT")
     with SYNC_BOXES.build(SerialSyncSettings(type="serial", port=port),

@@ -8,7 +8,6 @@ import itertools
 import tarfile
 from collections.abc import Callable
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import pytest
@@ -25,12 +24,13 @@ from drivers.errors import (
     CorruptCapture,
     DownloadInterrupted,
 )
-from drivers.illum import IllumCamera, IllumSettings
+from drivers.illum.camera import IllumCamera, IllumSettings, UsbBusOverride
 from drivers.registry import CAMERAS, BuildContext
 from drivers.settings import ExposureSettings
-from rlff.lfr import read_lfr, write_lfr
-from sim.adb_emulator import AdbDeviceEmulator, make_illum_usb
-from sim.fake_usb import FakeUsbBackend, FakeUsbDevice
+from rlff.lytro.container import read_lfr
+from rlff.lytro.container_write import write_lfr
+from sim.emulators.adb_emulator import AdbDeviceEmulator, make_illum_usb
+from sim.emulators.fake_usb import FakeUsbBackend, FakeUsbDevice
 
 FAST = dict(usb_timeout_s=0.02, command_timeout_s=0.5, auth_timeout_s=0.3,
             download_stall_timeout_s=0.3, capture_timeout_s=0.4)
@@ -280,7 +280,7 @@ def test_calibration_archive_none_when_absent(adb_key: Path) -> None:
 def test_registry_builds_the_illum_with_a_simulated_bus(adb_key: Path) -> None:
     backend, _, _ = rig(adb_key)
     settings = IllumSettings(type="illum", adb_key_path=str(adb_key), **FAST)
-    ctx = BuildContext(clock=ManualClock(), sim_world=SimpleNamespace(illum_usb_backend=backend))
+    ctx = BuildContext(clock=ManualClock(), shared=(UsbBusOverride(backend),))
     cam = CAMERAS.build(settings, ctx)
     assert isinstance(cam, IllumCamera)
     with cam:

@@ -9,11 +9,11 @@ import tarfile
 import numpy as np
 import pytest
 
-from rlff.lfio import parse_frame_metadata
-from rlff.lfr import read_lfr
-from rlff.packing import unpack_10bit_le
-from sim.caldata import write_caldata_folder
-from sim.lenslet import LensletCamera, LensletSettings
+from rlff.lytro.container import read_lfr
+from rlff.lytro.metadata import parse_frame_metadata
+from rlff.lytro.packing import unpack_10bit_le
+from sim.world.caldata import write_caldata_folder
+from sim.world.lenslet import LensletCamera, LensletSettings
 
 SMALL = dict(width_px=448, height_px=320)
 

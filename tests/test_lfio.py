@@ -8,16 +8,14 @@ import numpy as np
 import pytest
 
 from rlff.lfio import (
-    MetadataError,
     load_subaperture_folder,
-    parse_frame_metadata,
     read_eslf,
-    read_lfp_metadata,
     toolbox_H_to_zero_based,
     write_eslf,
     write_preview,
 )
 from rlff.lightfield import LightField
+from rlff.lytro.metadata import MetadataError, parse_frame_metadata, read_lfp_metadata
 
 
 def test_real_illum_white_image_metadata(real_data) -> None:

@@ -14,18 +14,17 @@ import imageio.plugins.lytro as imageio_lytro
 import numpy as np
 import pytest
 
-from rlff.lfr import (
+from rlff.lytro.container import (
     FILE_MAGIC,
     LfrFile,
     LfrFormatError,
     LfrSection,
-    encode_lfr,
     read_lfr,
     sha256_hex,
     verify_lfr,
-    write_lfr,
 )
-from rlff.packing import pack_10bit_le, pack_12bit_be
+from rlff.lytro.container_write import encode_lfr, write_lfr
+from rlff.lytro.packing import pack_10bit_le, pack_12bit_be
 
 RNG = np.random.default_rng(7)
 ILLUM_H, ILLUM_W = 5368, 7728

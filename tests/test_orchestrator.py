@@ -5,13 +5,14 @@ from __future__ import annotations
 import pytest
 from mcap.reader import make_reader
 
-from acquisition.session import run_session
+from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from rlff import session_format as sf
 
 
 def run(config, tmp_path, **kw):
-    return run_session(config, tmp_path / "out", clock=ManualClock(), **kw)
+    return run_session(config, runtime=SessionRuntime(
+        out_dir=tmp_path / "out", clock=ManualClock(), **kw))
 
 
 def test_complete_session_records_every_pose_once(make_sim_config, tmp_path):
@@ -112,8 +113,8 @@ def test_resume_skips_captured_poses(make_sim_config, tmp_path):
     config = make_sim_config(arm={"faults": [{"at_move": 2, "kind": "protective_stop"}]})
     first = run(config, tmp_path)
     assert first.result.status == "aborted"
-    second = run_session(make_sim_config(), tmp_path / "out", resume=first.path,
-                         clock=ManualClock())
+    second = run_session(make_sim_config(), runtime=SessionRuntime(
+        out_dir=tmp_path / "out", resume=first.path, clock=ManualClock()))
     assert second.result.status == "complete" and second.result.captured == [2, 3]
     s = sf.read_session(second.path)
     assert sorted(c.pose_index for c in s.good_captures) == [0, 1, 2, 3]
@@ -127,7 +128,8 @@ def test_resume_refuses_a_different_trajectory(make_sim_config, tmp_path):
     first = run(make_sim_config(), tmp_path)
     other = make_sim_config(trajectory={"n_poses": 5})
     with pytest.raises(ResumeError, match="trajectory"):
-        run_session(other, tmp_path / "out", resume=first.path, clock=ManualClock())
+        run_session(other, runtime=SessionRuntime(
+            out_dir=tmp_path / "out", resume=first.path, clock=ManualClock()))
 
 
 def test_session_file_reads_with_plain_mcap_reader(make_sim_config, tmp_path):
@@ -151,7 +153,7 @@ def test_camera_missing_at_connect_creates_no_file_and_leaves_arm_stopped(tmp_pa
                      "usb_timeout_s": 0.02}  # no emulator: there is no camera on this bus
     config = parse_config(cfg)
     with pytest.raises(CameraError):
-        run_session(config, tmp_path / "out", clock=ManualClock())
+        run_session(config, runtime=SessionRuntime(out_dir=tmp_path / "out", clock=ManualClock()))
     assert not (tmp_path / "out").exists()  # not even the output folder
 
 
@@ -172,8 +174,15 @@ def test_a_failing_quality_check_is_recorded_and_capture_goes_on(make_sim_config
         def close(self):
             BrokenCheck.closed = True
 
-    outcome = run_session(make_sim_config(), tmp_path / "out", clock=ManualClock(),
-                          quality_factory=lambda calibration: lambda recorder: BrokenCheck())
+    class BrokenPlan:
+        def calibration(self, from_camera):
+            return b"caldata"
+
+        def start(self, calibration_tar, recorder):
+            return BrokenCheck()
+
+    outcome = run_session(make_sim_config(), runtime=SessionRuntime(
+        out_dir=tmp_path / "out", clock=ManualClock(), quality=BrokenPlan()))
     assert outcome.result.status == "complete" and outcome.result.captured == [0, 1, 2, 3]
     events = sf.read_session(outcome.path).events
     failed = [e for e in events if e["kind"] == "quality_check_failed"]

@@ -9,7 +9,7 @@ import imageio.plugins.lytro as imageio_lytro
 import numpy as np
 import pytest
 
-from rlff.packing import (
+from rlff.lytro.packing import (
     UnsupportedPacking,
     pack,
     pack_10bit_le,

@@ -5,9 +5,9 @@ import numpy as np
 
 from acquisition.preview import MIN_PREVIEW_WIDTH_PX, preview_of
 from rlff.geometry import Pose
-from rlff.lfr import write_lfr
-from sim.scene import SceneSettings
-from sim.world import SimWorld
+from rlff.lytro.container_write import write_lfr
+from sim.world.scene import SceneSettings
+from sim.world.simworld import SimWorld
 
 
 def _decode(data: bytes) -> np.ndarray:

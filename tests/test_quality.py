@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from acquisition.config import ConfigError, QualitySection
-from acquisition.quality import judge, quality_factory_for
+from acquisition.quality import judge, quality_plan_for
 from acquisition.quality_worker import CaptureAnalysis
-from acquisition.session import run_session
+from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from rlff import session_format as sf
 from rlff.geometry import Pose
@@ -43,8 +43,8 @@ def pose_at(y_m: float) -> Pose:
 def pictures(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path | bytes]:
     """LFR bytes of the five planned poses, a mid pose, a far view, a saturated frame, and the
     calibration archive on disk."""
-    from sim.scene import SceneSettings
-    from sim.world import SimWorld
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
 
     world = SimWorld(SceneSettings.model_validate(SCENE))
     root = tmp_path_factory.mktemp("pictures")
@@ -80,7 +80,8 @@ def replay_config(make_sim_config, tmp_path: Path, pictures: dict, order: list[s
 
 
 def run(config) -> sf.SessionContents:
-    outcome = run_session(config, clock=ManualClock(), quality_factory=quality_factory_for(config))
+    outcome = run_session(config, runtime=SessionRuntime(
+        clock=ManualClock(), quality=quality_plan_for(config)))
     contents = sf.read_session(outcome.path)
     contents.result = outcome.result  # type: ignore[attr-defined]
     return contents
@@ -166,7 +167,7 @@ def test_factory_without_calibration_raises(make_sim_config, tmp_path, pictures)
         update={"calibration_archive": tmp_path / "missing.tar"})})
     with pytest.raises(ConfigError, match="calibration_archive"):
         run(config)
-    assert quality_factory_for(config.model_copy(update={"quality": QualitySection()})) is None
+    assert quality_plan_for(config.model_copy(update={"quality": QualitySection()})) is None
 
 
 def test_running_trajectory_error_handles_collinear_paths() -> None:
@@ -178,14 +179,14 @@ def test_running_trajectory_error_handles_collinear_paths() -> None:
 
 
 def test_a_capture_whose_extraction_fails_is_reported_not_raised(pictures, monkeypatch):
-    import acquisition.quality_worker as worker
+    import rlff.analysis
     from acquisition.quality_worker import AnalysisJob, analyse_capture, init_worker
 
     def broken(lf, mode):
         raise np.linalg.LinAlgError("Eigenvalues did not converge")
 
     init_worker(Path(pictures["caldata"]).read_bytes())
-    monkeypatch.setattr(worker, "extract_rlff", broken)
+    monkeypatch.setattr(rlff.analysis, "extract_rlff", broken)
     out = analyse_capture(AnalysisJob(0, 1, pictures["v0"], "rlff-mono", "fast", "planned"))
     assert out.error.startswith("feature extraction failed: LinAlgError")
     assert judge(out, QualitySection()) == (False, out.error)

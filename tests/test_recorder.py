@@ -15,7 +15,8 @@ from drivers.base import ArmState, CapturedFile
 from drivers.clock import ManualClock
 from rlff import session_format as sf
 from rlff.geometry import Pose
-from rlff.lfr import sha256_hex, write_lfr
+from rlff.lytro.container import sha256_hex
+from rlff.lytro.container_write import write_lfr
 
 
 def _lfr(seed: int, n_bytes: int = 4000) -> bytes:

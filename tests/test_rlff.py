@@ -1,6 +1,6 @@
 """RLFF extraction: container type, bad input, accuracy on simulated toric lenses, real F01 data.
 
-Accuracy runs on ``sim.world.SimWorld`` renders (thin toric lenses over a textured table,
+Accuracy runs on ``sim.world.simworld.SimWorld`` renders (thin toric lenses over a textured table,
 ground truth from ``SimWorld.ground_truth``) and cross-checks on the analytic generator of
 ``tests/rlff_synth.py`` (H with view-pixel coupling terms, a spherical lens).
 """
@@ -18,10 +18,10 @@ import rlff_synth as rs
 from rlff.features import RLFFError, RLFFSet, extract_rlff, render_overlay_png
 from rlff.lightfield import LightField
 
-sim_world = pytest.importorskip("sim.world")
+sim_world = pytest.importorskip("sim.world.simworld")
 from drivers.settings import PoseSpec  # noqa: E402
-from sim.groundtruth import ground_truth  # noqa: E402
-from sim.scene import SceneSettings, SimCameraModel, ToricLensSettings  # noqa: E402
+from sim.world.groundtruth import ground_truth  # noqa: E402
+from sim.world.scene import SceneSettings, SimCameraModel, ToricLensSettings  # noqa: E402
 
 # ---- SimWorld scene: camera 0.5 m above a textured table, three toric lenses ------------------
 LENSES = [  # (centre, f1, f2, axis): converging, diverging, mixed; two heights
@@ -185,7 +185,7 @@ def test_fast_result_does_not_depend_on_threads(synth_case) -> None:
 def test_points_lost_by_the_tracker_never_poison_the_fit(synth_case, monkeypatch) -> None:
     """OpenCV leaves position and error undefined (here: NaN, as seen on real decodes) for
     points Lucas-Kanade loses; they must be masked, not turn the weighted fit into NaN."""
-    import rlff.rlff_fast as fast
+    import rlff.features.fast as fast
 
     real_lk = cv2.calcOpticalFlowPyrLK
     rng = np.random.default_rng(0)

@@ -210,9 +210,9 @@ def test_incremental_sfm_registers_views_one_by_one() -> None:
 
 def test_simworld_rlff_mono_converges() -> None:
     """SimWorld renders around the nominal pose: RLFF-mono registers all captures."""
-    sim_world = pytest.importorskip("sim.world")
+    sim_world = pytest.importorskip("sim.world.simworld")
     from rlff.features import extract_rlff
-    from sim.scene import SceneSettings
+    from sim.world.scene import SceneSettings
 
     settings = SceneSettings()
     world = sim_world.SimWorld(settings)
@@ -240,7 +240,7 @@ def test_refracted_handling_options() -> None:
     from types import SimpleNamespace
 
     from rlff.lightfield import LightField
-    from rlff.sfm_features import SfmFeatureError, central_camera, refracted_as
+    from rlff.sfm.features import SfmFeatureError, central_camera, refracted_as
 
     H = np.eye(5)
     H[0, 0] = H[1, 1] = 1e-3                       # s, t from view index (m)

@@ -7,9 +7,9 @@ import imageio
 import numpy as np
 import pytest
 
-from rlff.lfr import read_lfr
-from sim.caldata import caldata_files
-from sim.lenslet import ILLUM_SIZE_PX, LensletCamera, LensletSettings
+from rlff.lytro.container import read_lfr
+from sim.world.caldata import caldata_files
+from sim.world.lenslet import ILLUM_SIZE_PX, LensletCamera, LensletSettings
 
 
 def _imageio_raw(path, fmt):

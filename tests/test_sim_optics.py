@@ -8,20 +8,20 @@ import numpy as np
 import pytest
 
 from rlff.geometry import Pose
-from sim.groundtruth import ground_truth
-from sim.optics import (
+from sim.world.groundtruth import ground_truth
+from sim.world.objects import Scene
+from sim.world.optics import (
     GlassCylinder,
     GlassSphere,
     ball_lens_focal_length,
     refract,
     thin_lens_characteristic_points,
 )
-from sim.render import camera_rays_to_base, trace
-from sim.scene import (
+from sim.world.render import camera_rays_to_base, trace
+from sim.world.scene import (
     GlassCylinderSettings,
     GlassSphereSettings,
     PlaneSettings,
-    Scene,
     SceneSettings,
     ToricLensSettings,
 )

@@ -10,10 +10,10 @@ import pytest
 from pydantic import ValidationError
 
 from rlff.geometry import Pose, rotvec_to_matrix
-from rlff.lfr import read_lfr
-from sim.groundtruth import project_point
-from sim.render import render_rays
-from sim.scene import (
+from rlff.lytro.container import read_lfr
+from sim.world.groundtruth import project_point
+from sim.world.render import render_rays
+from sim.world.scene import (
     BoxSettings,
     PlaneSettings,
     SceneSettings,
@@ -21,7 +21,7 @@ from sim.scene import (
     SphereSettings,
     TextureSettings,
 )
-from sim.world import SimWorld
+from sim.world.simworld import SimWorld
 
 SMALL = SimCameraModel(n_views=(5, 5), n_pixels=(48, 64))
 

@@ -11,8 +11,8 @@ import pytest
 from drivers.clock import Clock, ManualClock, SystemClock
 from drivers.errors import SyncBoxError
 from drivers.registry import SYNC_BOXES, BuildContext
-from drivers.sync_box import SerialSyncBox, SerialSyncSettings, fit_clock
-from sim.fake_sync_box import FakeSyncBox
+from drivers.sync_box.box import SerialSyncBox, SerialSyncSettings, fit_clock
+from sim.emulators.fake_sync_box import FakeSyncBox
 
 MS = 1_000_000
 

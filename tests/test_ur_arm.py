@@ -17,10 +17,10 @@ from drivers.base import ArmState
 from drivers.clock import SystemClock
 from drivers.errors import ArmDisconnected, ArmError, ArmFault, WorkspaceViolation
 from drivers.registry import ARMS, BuildContext
-from drivers.ur_arm import URArm
-from drivers.ur_settings import URArmSettings
+from drivers.ur.arm import URArm
+from drivers.ur.settings import URArmSettings
 from rlff.geometry import Pose
-from sim.ur_emulator_process import UREmulatorProcess
+from sim.emulators.ur_emulator_process import UREmulatorProcess
 
 pytest.importorskip("rtde_control")
 

@@ -12,9 +12,9 @@ from collections.abc import Iterator
 
 import pytest
 
-from sim import ur_rtde_protocol as rp
-from sim.ur_controller import Profile
-from sim.ur_emulator import UREmulator, check_loopback
+from sim.emulators import ur_rtde_protocol as rp
+from sim.emulators.ur_controller import Profile
+from sim.emulators.ur_emulator import UREmulator, check_loopback
 
 _HOSTS = itertools.count(0)
 

@@ -15,7 +15,7 @@ pytest.importorskip("rtde_control")
 from drivers.base import Arm  # noqa: E402
 from drivers.clock import SystemClock  # noqa: E402
 from drivers.registry import ARMS, BuildContext  # noqa: E402
-from sim.ur_emulator_process import UREmulatorProcess  # noqa: E402
+from sim.emulators.ur_emulator_process import UREmulatorProcess  # noqa: E402
 
 _HOSTS = itertools.count(0)
 

@@ -1,0 +1,228 @@
+"""``rlff-capture decode``: raw Lytro captures -> calibrated light fields (``.npz`` + PNGs).
+
+Two inputs:
+
+* ``rlff-capture decode FILE.LFR --calibration CALDATA --out DIR`` decodes one capture with a
+  caldata archive (tar or folder of ``MOD_NNNN.RAW`` / ``.TXT``) into ``DIR/<stem>.npz``
+  (:meth:`rlff.lightfield.LightField.save_npz`: arrays ``data`` (J, I, L, K, 3) float32,
+  ``H`` 5x5, ``D``, ``weight`` (J, I, L, K)) and ``DIR/<stem>_preview.png`` (central view,
+  colour corrected). ``--views`` adds ``DIR/<stem>_views/view_RR_CC.png``, ``--eslf`` an ESLF
+  mosaic ``DIR/<stem>.eslf.png`` (16-bit).
+* ``rlff-capture decode SESSION.mcap --out DIR`` decodes every good capture of a session with
+  the calibration recorded in it (``--calibration`` overrides it) into
+  ``DIR/pose_NNNN_attempt_M.npz`` (+ previews). Captures whose ``.npz`` exists are skipped
+  (``--overwrite`` re-decodes); files are written under a temporary name and renamed, so an
+  interrupted run never leaves a truncated ``.npz`` behind.
+
+Lenslet grids are cached in ``DIR`` (``lenslet-grids-<sha256>.json``), so re-runs skip the
+grid estimate. Errors: ValueError subclasses (no matching white image, wrong image size,
+unsupported packing, session without calibration) -> exit 2; missing / unreadable files -> 4.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+COMMAND = "decode"
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+console = Console(stderr=True, soft_wrap=True)
+
+
+class DecodeCommandError(ValueError):
+    """The decode command cannot run with these inputs (message says what to do)."""
+
+
+class MissingCalibration(DecodeCommandError):
+    """A session holds no calibration archive and none was given with --calibration."""
+
+
+@dataclass
+class DecodeSummary:
+    """What a decode run did (paths written, captures skipped or missing)."""
+
+    written: list[Path] = field(default_factory=list)
+    skipped: list[Path] = field(default_factory=list)
+    missing: list[str] = field(default_factory=list)
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add the ``decode`` subparser to the CLI's subparsers object."""
+    p = sub.add_parser("decode", help="decode LFR captures (a file or a whole session) into "
+                       "light fields (.npz + preview PNG)",
+                       description="Decode raw Lytro captures (one LFR, or every good capture "
+                       "of a session MCAP) into light fields: .npz + preview PNG.")
+    p.add_argument("input", type=Path, help="FILE.LFR or SESSION.mcap")
+    p.add_argument("--out", type=Path, required=True, help="output folder (created)")
+    p.add_argument("--calibration", type=Path,
+                   help="caldata archive (tar or folder); needed for an LFR, overrides the "
+                   "one recorded in a session")
+    p.add_argument("--views", action="store_true", help="also write every view as a PNG")
+    p.add_argument("--eslf", action="store_true", help="also write an ESLF mosaic PNG")
+    p.add_argument("--overwrite", action="store_true",
+                   help="re-decode captures whose .npz already exists")
+    p.add_argument("--compress", action="store_true",
+                   help="zip-compress the .npz (about 2x smaller, much slower)")
+    return p
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``decode``; returns 0, or 4 when a session lacks some captures' attachments."""
+    src = Path(args.input)
+    if not src.is_file():
+        raise FileNotFoundError(f"input not found: {src}")
+    if args.calibration is not None and not Path(args.calibration).exists():
+        raise FileNotFoundError(f"calibration archive not found: {args.calibration}")
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with src.open("rb") as f:
+        is_session = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    if is_session:
+        summary = decode_session(src, out_dir, args.calibration, views=args.views,
+                                 eslf=args.eslf, overwrite=args.overwrite,
+                                 compress=args.compress)
+    else:
+        summary = decode_file(src, out_dir, args.calibration, views=args.views, eslf=args.eslf,
+                              overwrite=args.overwrite, compress=args.compress)
+    console.print(f"decoded {len(summary.written)}, skipped {len(summary.skipped)} already "
+                  f"decoded, into [bold]{out_dir}[/]")
+    if summary.missing:
+        console.print(f"[red]{len(summary.missing)} good capture(s) have no LFR attachment[/]: "
+                      f"{', '.join(summary.missing)}; run `rlff-capture info {src}`")
+        return 4
+    return 0
+
+
+# ---- one capture -----------------------------------------------------------------------------
+def _store(source: bytes | Path, cache_dir: Path):  # -> CalibrationStore
+    from rlff.lytro.calibration import CalibrationStore
+
+    return CalibrationStore(source, cache_dir=cache_dir)
+
+
+def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: bool = False,
+                eslf: bool = False, overwrite: bool = False,
+                compress: bool = False) -> DecodeSummary:
+    """Decode one LFR file with a caldata archive into ``out_dir`` (see module docstring).
+
+    Raises DecodeCommandError without ``calibration``, and the decoder's typed errors."""
+    if calibration is None:
+        raise DecodeCommandError(f"decoding {path.name} needs the camera's white images: pass "
+                                 "--calibration CALDATA (the caldata tar or its folder)")
+    summary = DecodeSummary()
+    target = out_dir / f"{path.stem}.npz"
+    if target.exists() and not overwrite:
+        summary.skipped.append(target)
+        return summary
+    store = _store(Path(calibration), out_dir)
+    _decode_one(path.read_bytes(), store, target, views, eslf, compress, {})
+    summary.written.append(target)
+    return summary
+
+
+def _decode_one(lfr_bytes: bytes, store, target: Path, views: bool, eslf: bool,
+                compress: bool, buffers: dict[tuple[int, ...], np.ndarray]) -> None:
+    """Decode, save ``target`` atomically and the PNGs; reuses ``buffers`` by LF shape."""
+    from rlff.lytro.container import read_lfr
+    from rlff.lytro.decode import decode_lfr, frame_info, output_shape
+
+    f = read_lfr(lfr_bytes)
+    info = frame_info(f)
+    cal = store.for_frame(info)
+    shape = output_shape(cal)
+    lf = decode_lfr(f, cal, out=buffers.get(shape))
+    buffers.clear()  # keep one buffer only (~0.7 GB at full size)
+    tmp = target.with_name(target.stem + ".partial.npz")
+    lf.save_npz(tmp, compressed=compress)
+    os.replace(tmp, target)
+    stem = target.with_suffix("")
+    write_pngs(lf, stem, views, eslf)
+    buffers[shape] = lf.data
+
+
+def write_pngs(lf, stem: Path, views: bool, eslf: bool) -> list[Path]:
+    """Colour-corrected previews of a decoded LF: ``<stem>_preview.png`` (central view), and
+    optionally ``<stem>_views/view_RR_CC.png`` and ``<stem>.eslf.png``. Returns the paths."""
+    from rlff.lfio import write_eslf, write_preview
+    from rlff.lightfield import LightField
+    from rlff.lytro.decode import color_correct
+
+    centre = LightField(lf.central_view()[None, None], lf.H, lf.D, metadata=lf.metadata)
+    paths = [write_preview(color_correct(centre), Path(f"{stem}_preview.png"))]
+    if views or eslf:
+        shown = np.empty_like(lf.data)
+        for j in range(lf.n_view_rows):  # one view row at a time: no full-size temporaries
+            row = LightField(lf.data[j:j + 1], lf.H, lf.D, metadata=lf.metadata)
+            shown[j] = color_correct(row).data[0]
+        display = LightField(shown, lf.H, lf.D)
+        if views:
+            vd = Path(f"{stem}_views")
+            vd.mkdir(parents=True, exist_ok=True)
+            write_preview(display, vd / "central.png", views_dir=vd)
+            paths.append(vd)
+        if eslf:
+            paths.append(write_eslf(display, Path(f"{stem}.eslf.png")))
+    return paths
+
+
+# ---- a session -------------------------------------------------------------------------------
+def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *,
+                   views: bool = False, eslf: bool = False, overwrite: bool = False,
+                   compress: bool = False) -> DecodeSummary:
+    """Decode every good capture of a session MCAP (one ``.npz`` per capture, see module
+    docstring), streaming the attachments once. Raises MissingCalibration when the session
+    has no calibration and ``calibration`` is None; SessionFileError for unreadable files."""
+    from rlff.session_format import CALIBRATION_ATTACHMENT, read_session
+
+    contents = read_session(path)
+    wanted = {c.attachment: c for c in contents.good_captures if c.attachment}
+    summary = DecodeSummary()
+    summary.missing = sorted(a for a in wanted if a not in contents.attachment_names)
+    todo = {a: out_dir / f"{Path(a).stem}.npz" for a in wanted
+            if a in contents.attachment_names}
+    if not todo:
+        return summary
+    pending = {a: t for a, t in todo.items() if overwrite or not t.exists()}
+    summary.skipped = [t for a, t in todo.items() if a not in pending]
+    if not pending:
+        return summary
+    if calibration is not None:
+        store = _store(Path(calibration), out_dir)
+    elif CALIBRATION_ATTACHMENT in contents.attachment_names:
+        store = _store(contents.attachment(CALIBRATION_ATTACHMENT), out_dir)
+    else:
+        raise MissingCalibration(
+            f"{path} has no calibration attachment ({CALIBRATION_ATTACHMENT}); pass "
+            "--calibration CALDATA (the camera's caldata tar or folder)")
+    buffers: dict[tuple[int, ...], np.ndarray] = {}
+    with _progress() as bar:
+        task = bar.add_task("decoding", total=len(todo), completed=len(summary.skipped),
+                            name="")
+        for name, data in _captures(contents, pending):
+            bar.update(task, name=Path(name).stem)
+            target = pending.pop(name)  # a duplicated attachment is decoded once
+            _decode_one(data, store, target, views, eslf, compress, buffers)
+            summary.written.append(target)
+            bar.advance(task)
+    return summary
+
+
+def _captures(contents, pending: dict[str, Path]) -> Iterator[tuple[str, bytes]]:
+    """(name, LFR bytes) of the pending capture attachments, one file pass, in file order."""
+    for name, data in contents.iter_attachments("captures/"):
+        if name in pending:
+            yield name, data
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("[bold]decoding"), BarColumn(), MofNCompleteColumn(),
+                    TextColumn("captures"), TimeElapsedColumn(), TextColumn("{task.fields[name]}"),
+                    console=console, transient=False)

@@ -1,0 +1,1 @@
+"""Lytro Illum over USB + ADB: :class:`drivers.illum.camera.IllumCamera` and its pyusb transport."""

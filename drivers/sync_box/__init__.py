@@ -1,0 +1,1 @@
+"""Serial sync box (Arduino firmware in ``firmware/``): trigger and flash-sync time stamps."""

@@ -1,0 +1,1 @@
+"""Universal Robots arm over RTDE (``ur-rtde``): :class:`drivers.ur.arm.URArm` and its settings."""
