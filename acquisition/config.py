@@ -41,7 +41,9 @@ class CaptureSection(StrictModel):
     retries: int = Field(2, ge=0, le=10, description="extra attempts after a failed capture")
     retry_delay_s: float = Field(0.5, ge=0)
     reconnect_camera: bool = True
-    on_protective_stop: Literal["abort", "wait_and_recover"] = "abort"
+    ask_operator_on_protective_stop: bool = Field(
+        False, description="after a protective stop ask the operator at the terminal; on "
+        "'yes' recover and go on (no terminal, or any other answer: abort)")
     record_pose_stream: bool = True
     preview: bool = True
 
@@ -139,6 +141,7 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
         base = source.parent if source else Path.cwd()
         f = Path(traj["file"])
         raw["trajectory"] = {**traj, "file": str(f if f.is_absolute() else base / f)}
+    _reject_renamed_keys(raw, where)
     sections = {
         "arm": (ARMS, ArmSettings),
         "camera": (CAMERAS, CameraSettings),
@@ -155,6 +158,21 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
         raise ConfigError(where + _describe(e)) from None
     _check_poses(config, where)
     return config
+
+
+RENAMED_KEYS = {
+    ("capture", "on_protective_stop"): "capture.ask_operator_on_protective_stop: true (was "
+    "wait_and_recover) or false (was abort)",
+    ("arm", "on_protective_stop"): "arm.auto_unlock_protective_stop: true (was "
+    "wait_and_recover) or false (was abort)",
+}
+
+
+def _reject_renamed_keys(raw: dict[str, Any], where: str) -> None:
+    for (section, key), instead in RENAMED_KEYS.items():
+        value = raw.get(section)
+        if isinstance(value, dict) and key in value:
+            raise ConfigError(f"{where}{section}.{key} was renamed; use {instead}")
 
 
 def _validate_backend(registry: Registry[Any], section: str, value: Any, where: str) -> Any:

@@ -169,7 +169,7 @@ class Orchestrator:
                 return self.arm.move_to(pose, on_state=record)
             except ArmFault as e:
                 self.recorder.record_event("arm_fault", str(e), n, {"kind": e.kind})
-                if self.capture_cfg.on_protective_stop != "wait_and_recover" or not \
+                if not self.capture_cfg.ask_operator_on_protective_stop or not \
                         self.operator(f"{e}. Make the cell safe, then confirm to recover"):
                     raise
                 self.arm.recover()

@@ -27,7 +27,7 @@ arm:
   workspace:                       # the camera must stay inside this box (robot base frame)
     min_m: [0.25, -0.35, 0.25]
     max_m: [0.75, 0.35, 0.80]
-  on_protective_stop: abort        # driver-level: abort, or wait_and_recover (auto unlock)
+  auto_unlock_protective_stop: false   # true: the driver unlocks a protective stop by itself
   reconnect_attempts: 3
 
 camera:
@@ -51,7 +51,7 @@ capture:
   retries: 2                       # extra attempts after a failed capture
   retry_delay_s: 1.0
   reconnect_camera: true           # re-open USB after the camera drops off the bus
-  on_protective_stop: abort        # session-level: abort, or wait_and_recover (asks operator)
+  ask_operator_on_protective_stop: false   # true: ask at the terminal before recovering
 
 trajectory:                        # the paper's sideways motion; see README for all types
   type: linear

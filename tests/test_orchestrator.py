@@ -43,7 +43,7 @@ def test_protective_stop_aborts_records_event_and_stops_arm(make_sim_config, tmp
 
 def test_protective_stop_with_operator_recovery_completes(make_sim_config, tmp_path):
     config = make_sim_config(arm={"faults": [{"at_move": 1, "kind": "protective_stop"}]},
-                             capture={"on_protective_stop": "wait_and_recover"})
+                             capture={"ask_operator_on_protective_stop": True})
     asked = []
     outcome = run(config, tmp_path, operator=lambda msg: asked.append(msg) or True)
     assert outcome.result.status == "complete" and len(asked) == 1
@@ -53,7 +53,7 @@ def test_protective_stop_with_operator_recovery_completes(make_sim_config, tmp_p
 
 def test_operator_declines_recovery_aborts(make_sim_config, tmp_path):
     config = make_sim_config(arm={"faults": [{"at_move": 1, "kind": "protective_stop"}]},
-                             capture={"on_protective_stop": "wait_and_recover"})
+                             capture={"ask_operator_on_protective_stop": True})
     assert run(config, tmp_path, operator=lambda msg: False).result.status == "aborted"
 
 

@@ -140,8 +140,8 @@ def test_protective_stop_mid_move_raises_then_recover(arm: URArm,
     assert arm.move_to(target).pose.is_close(target, 1e-3, 1e-3)
 
 
-def test_wait_and_recover_finishes_the_move(ur_emulator: UREmulatorProcess) -> None:
-    settings = _settings(ur_emulator.host, on_protective_stop="wait_and_recover")
+def test_auto_unlock_finishes_the_move(ur_emulator: UREmulatorProcess) -> None:
+    settings = _settings(ur_emulator.host, auto_unlock_protective_stop=True)
     with URArm(settings, SystemClock()) as a:
         target = _shifted(a.state().pose, dy=0.06)
         ur_emulator.inject_protective_stop(after_move_s=0.2)

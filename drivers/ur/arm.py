@@ -262,7 +262,7 @@ class URArm(Arm):
                 on_state: Callable[[ArmState], None] | None = None,
                 speed_m_s: float | None = None) -> ArmState:
         """Base-class move, plus: a protective stop is recovered and the move retried once
-        when ``on_protective_stop == "wait_and_recover"``; a move cut short by a reconnect is
+        when ``auto_unlock_protective_stop`` is set; a move cut short by a reconnect is
         re-sent once; a stop short of the target raises ArmFault(kind="stopped_short")."""
         retried = False
         while True:
@@ -270,7 +270,7 @@ class URArm(Arm):
             try:
                 st = super().move_to(target, timeout_s, on_state, speed_m_s)
             except ArmFault as exc:
-                if (retried or self.settings.on_protective_stop != "wait_and_recover"
+                if (retried or not self.settings.auto_unlock_protective_stop
                         or exc.kind != "protective_stop"):
                     raise
                 retried = True

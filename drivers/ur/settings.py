@@ -24,9 +24,9 @@ class URArmSettings(ArmSettings):
     move: Literal["linear", "joint"] = Field(
         "linear", description="linear: moveL (straight TCP path, speed in m/s); "
         "joint: moveJ_IK (joint-space path, speed in rad/s)")
-    on_protective_stop: Literal["abort", "wait_and_recover"] = Field(
-        "abort", description="abort: raise ArmFault; wait_and_recover: unlock the stop "
-        "(after the controller's 5 s hold-off), re-upload the script and retry the move once")
+    auto_unlock_protective_stop: bool = Field(
+        False, description="unlock a protective stop without asking (after the controller's "
+        "5 s hold-off), re-upload the script and retry the move once; false: ArmFault")
     reconnect_attempts: int = Field(3, ge=0, description="tries after a lost connection")
     reconnect_delay_s: float = Field(1.0, ge=0, description="wait before each reconnect try")
     joint_speed_rad_s: float = Field(0.5, gt=0, description="moveJ joint speed, rad/s")
