@@ -96,26 +96,24 @@ class Arm(_Connectable):
         raise ArmFault(f"{type(self).__name__} cannot recover from a protective stop")
 
     # checked, blocking moves --------------------------------------------------------------
-    def check_target(self, target: Pose, speed_m_s: float | None = None) -> None:
+    def check_target(self, target: Pose) -> None:
         """Raise WorkspaceViolation if ``target`` or the speed is outside the configured limits."""
         problem = self.settings.workspace.violation(target.translation_m)
         if problem:
             raise WorkspaceViolation(f"target {target} refused: {problem}; nothing moved")
-        speed = self.settings.speed_m_s if speed_m_s is None else speed_m_s
+        speed = self.settings.speed_m_s
         if speed > self.settings.max_speed_m_s:
             raise WorkspaceViolation(
                 f"speed {speed} m/s exceeds max_speed_m_s={self.settings.max_speed_m_s}")
 
-    def start_move(self, target: Pose, speed_m_s: float | None = None) -> None:
+    def start_move(self, target: Pose) -> None:
         """Check then start a move; returns at once. Raises WorkspaceViolation, ArmError."""
         self._require_connected()
-        self.check_target(target, speed_m_s)
-        self._send_move(target, speed_m_s or self.settings.speed_m_s,
-                        self.settings.acceleration_m_s2)
+        self.check_target(target)
+        self._send_move(target, self.settings.speed_m_s, self.settings.acceleration_m_s2)
 
     def move_to(self, target: Pose, timeout_s: float | None = None,
-                on_state: Callable[[ArmState], None] | None = None,
-                speed_m_s: float | None = None) -> ArmState:
+                on_state: Callable[[ArmState], None] | None = None) -> ArmState:
         """Move to ``target`` and block until it is reached, polling the pose stream.
 
         ``on_state`` receives every polled sample (the recorder logs them). Raises
@@ -123,7 +121,7 @@ class Arm(_Connectable):
         ``timeout_s`` (default ``settings.move_timeout_s``) passes, ArmFault on a safety stop,
         ArmDisconnected when the controller goes away.
         """
-        self.start_move(target, speed_m_s)
+        self.start_move(target)
         timeout_ns = round((timeout_s or self.settings.move_timeout_s) * 1e9)
         start = self.clock.monotonic_ns()
         while True:

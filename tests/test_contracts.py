@@ -178,8 +178,10 @@ def test_arm_refuses_targets_outside_the_workspace(arm_factory, tmp_path):
         with pytest.raises(WorkspaceViolation, match="workspace"):
             arm.move_to(Pose.from_rotvec(0.4, 0.0, 1.5, np.pi, 0, 0))
         assert arm.state().pose.is_close(before, tol_m=1e-6, tol_rad=1e-6)
+        # settings that skipped validation (model_copy) are still refused at run time
+        arm.settings = arm.settings.model_copy(update={"speed_m_s": 5.0})
         with pytest.raises(WorkspaceViolation, match="speed"):
-            arm.move_to(Pose.from_rotvec(0.41, 0.0, 0.6, np.pi, 0, 0), speed_m_s=5.0)
+            arm.move_to(Pose.from_rotvec(0.41, 0.0, 0.6, np.pi, 0, 0))
 
 
 def test_arm_context_exit_stops_and_disconnects(arm_factory, tmp_path):

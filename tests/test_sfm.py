@@ -11,22 +11,24 @@ from rlff.geometry import Pose, rotvec_to_matrix
 from rlff.lightfield import LightField
 from rlff.metrics import scene_metrics, trajectory_error
 from rlff.sfm import (
-    END_BACK,
-    END_FRONT,
-    END_NONE,
-    END_SINGLE,
     FrameFeatures,
     IncrementalSfM,
     SfmOptions,
     ViewFeatures,
+    frame_features,
+    reconstruct,
+)
+from rlff.sfm.features import (
+    END_BACK,
+    END_FRONT,
+    END_NONE,
+    END_SINGLE,
     central_camera,
     characteristic_points,
-    frame_features,
-    match_views,
-    reconstruct,
     rootsift_to_colmap,
     stereo_cameras,
 )
+from rlff.sfm.matching import match_views
 
 F_PX, W_PX, H_PX, BASE_M = 150.0, 160, 120, 0.01
 

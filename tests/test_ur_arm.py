@@ -115,8 +115,9 @@ def test_target_outside_workspace_refused_nothing_sent(arm: URArm,
     before = ur_emulator.tcp_pose
     with pytest.raises(WorkspaceViolation, match="above the workspace maximum"):
         arm.move_to(_shifted(before, dx=1.0))
+    arm.settings = arm.settings.model_copy(update={"speed_m_s": 1.0})  # skips validation
     with pytest.raises(WorkspaceViolation, match="speed"):
-        arm.move_to(_shifted(before, dx=0.01), speed_m_s=1.0)
+        arm.move_to(_shifted(before, dx=0.01))
     assert MOVEL not in ur_emulator.commands
     assert ur_emulator.tcp_pose.is_close(before, 1e-9, 1e-9)
 

@@ -220,14 +220,6 @@ class URArm(Arm):
                         safety_mode=SAFETY_MODES.get(safety_mode, f"mode_{safety_mode}"))
 
     # ---- motion -------------------------------------------------------------------------
-    def check_target(self, target: Pose, speed_m_s: float | None = None) -> None:
-        """Workspace box and TCP speed (base class), plus the joint limits in joint mode."""
-        super().check_target(target, speed_m_s)
-        s = self.settings
-        if s.move == "joint" and (s.joint_speed_rad_s > s.max_joint_speed_rad_s
-                                  or s.joint_acceleration_rad_s2 > s.max_joint_acceleration_rad_s2):
-            raise WorkspaceViolation("joint speed/acceleration above the configured maximum")
-
     def _send_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
         s = self.settings
         for attempt in range(2):
@@ -259,8 +251,7 @@ class URArm(Arm):
         raise ArmTimeout(f"{what}: the controller did not acknowledge the command")
 
     def move_to(self, target: Pose, timeout_s: float | None = None,
-                on_state: Callable[[ArmState], None] | None = None,
-                speed_m_s: float | None = None) -> ArmState:
+                on_state: Callable[[ArmState], None] | None = None) -> ArmState:
         """Base-class move, plus: a protective stop is recovered and the move retried once
         when ``auto_unlock_protective_stop`` is set; a move cut short by a reconnect is
         re-sent once; a stop short of the target raises ArmFault(kind="stopped_short")."""
@@ -268,7 +259,7 @@ class URArm(Arm):
         while True:
             reconnects = self.reconnects
             try:
-                st = super().move_to(target, timeout_s, on_state, speed_m_s)
+                st = super().move_to(target, timeout_s, on_state)
             except ArmFault as exc:
                 if (retried or not self.settings.auto_unlock_protective_stop
                         or exc.kind != "protective_stop"):

@@ -7,51 +7,24 @@ Typical batch use::
     result.converged, result.trajectory()
 
 On-line use: :class:`IncrementalSfM` (``add_view(features, arm_pose) -> ViewStatus``).
-Metrics of a result: :mod:`rlff.metrics`.
+The pipeline, one module per step: :mod:`~rlff.sfm.features` (keypoints and cameras of a light
+field per method), :mod:`~rlff.sfm.matching` (descriptor matching and geometric verification),
+:mod:`~rlff.sfm.database` (the COLMAP database), :mod:`~rlff.sfm.mapping` (batch mapping) and
+:mod:`~rlff.sfm.incremental` (the growing on-line model). Metrics of a result:
+:mod:`rlff.metrics`.
 """
 
-from __future__ import annotations
-
-from rlff.sfm.database import FrameRecord, SfmDatabase, SfmDatabaseError
 from rlff.sfm.features import (
-    END_BACK,
-    END_FRONT,
-    END_NONE,
-    END_SINGLE,
     METHODS,
     FrameFeatures,
-    PinholeView,
     SfmFeatureError,
     ViewFeatures,
-    central_camera,
-    characteristic_points,
     frame_features,
-    rlff_view_features,
-    rootsift_to_colmap,
-    sift_view_features,
-    stereo_cameras,
-    view_camera,
 )
 from rlff.sfm.incremental import IncrementalSfM, ViewStatus
-from rlff.sfm.mapping import (
-    PairStats,
-    SfmError,
-    SfmOptions,
-    SfmResult,
-    frame_pose,
-    match_all,
-    pipeline_options,
-    reconstruct,
-    run_mapper,
-)
-from rlff.sfm.matching import MatchingOptions, match_descriptors, match_views, verify_pair
+from rlff.sfm.mapping import SfmError, SfmOptions, SfmResult, reconstruct
 
 __all__ = [
-    "END_BACK", "END_FRONT", "END_NONE", "END_SINGLE", "METHODS", "FrameFeatures",
-    "FrameRecord", "IncrementalSfM", "MatchingOptions", "PairStats", "PinholeView",
-    "SfmDatabase", "SfmDatabaseError", "SfmError", "SfmFeatureError", "SfmOptions",
-    "SfmResult", "ViewFeatures", "ViewStatus", "central_camera", "characteristic_points",
-    "frame_features", "frame_pose", "match_all", "match_descriptors", "match_views",
-    "pipeline_options", "reconstruct", "rlff_view_features", "rootsift_to_colmap",
-    "run_mapper", "sift_view_features", "stereo_cameras", "verify_pair", "view_camera",
+    "METHODS", "FrameFeatures", "IncrementalSfM", "SfmError", "SfmFeatureError", "SfmOptions",
+    "SfmResult", "ViewFeatures", "ViewStatus", "frame_features", "reconstruct",
 ]

@@ -26,11 +26,10 @@ import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
-from types import TracebackType
-from typing import Self
 
 from rlff.geometry import Pose
 from sim.emulators import ur_rtde_protocol as rp
+from sim.emulators.lifecycle import StartStop
 from sim.emulators.ur_controller import URController
 from sim.emulators.ur_dashboard import dashboard_reply
 
@@ -48,7 +47,7 @@ def check_loopback(host: str) -> None:
         raise ValueError(f"emulator host {host!r} must be a loopback address 127.0.0.N")
 
 
-class UREmulator:
+class UREmulator(StartStop):
     """Emulated UR e-Series controller (PolyScope 5.11) on ``host``; threads in this process.
 
     ``unlock_delay_s``: a protective stop can be unlocked only this long after it happened
@@ -126,13 +125,6 @@ class UREmulator:
         """Command ids the emulated control script has processed, oldest first."""
         return list(self.controller.commands)
 
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
 
     # ---- plumbing -----------------------------------------------------------------------
     def _spawn(self, fn: Callable[..., None], *args: object) -> None:

@@ -14,14 +14,13 @@ import socket
 import subprocess
 import sys
 import time
-from types import TracebackType
-from typing import Self
 
 from rlff.geometry import Pose
+from sim.emulators.lifecycle import StartStop
 from sim.emulators.ur_emulator import check_loopback
 
 
-class UREmulatorProcess:
+class UREmulatorProcess(StartStop):
     """:class:`UREmulator` in a child process (needed when ur_rtde runs in this process),
     driven through the test control port. Same public API."""
 
@@ -91,10 +90,3 @@ class UREmulatorProcess:
     def commands(self) -> list[int]:
         return [int(v) for v in self._ask("commands").split()]
 
-    def __enter__(self) -> Self:
-        self.start()
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:
-        self.stop()
