@@ -177,7 +177,7 @@ def _sync(config: SessionConfig) -> list[Check]:
         "sync box", lambda: SYNC_BOXES.build(config.sync, BuildContext(clock=SystemClock())),
         lambda box: f"answering on {getattr(config.sync, 'port', '?')}",
         "check the USB cable and `sync.port` (ls /dev/ttyACM* /dev/ttyUSB*); flash "
-        "drivers/firmware/sync_box/sync_box.ino")]
+        "drivers/sync_box/firmware/sync_box/sync_box.ino")]
 
 
 def _disk(config: SessionConfig) -> Check:
