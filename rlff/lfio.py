@@ -22,6 +22,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from rlff.calib.h_check import apply_h_check, check_h, warn_h_check
 from rlff.lightfield import LightField
 
 
@@ -55,8 +56,11 @@ def _second_index_is_vertical(data: np.ndarray) -> bool:
     return bool(response > 0.1 and abs(dy) > 2 * abs(dx) and abs(dy) > 0.5)
 
 
+H_CHECK_MODES = ("correct", "warn", "off")
+
+
 def load_subaperture_folder(folder: str | Path, calinfo: str | Path | None = None,
-                            view_order: str = "auto") -> LightField:
+                            view_order: str = "auto", h_check: str = "correct") -> LightField:
     """Load a folder of sub-aperture PNGs ``<stem>_NNN_RR_CC.png`` (view row RR, col CC, 1-based).
 
     ``view_order``: ``row_col`` trusts the names; ``col_row`` swaps them; ``auto`` (default)
@@ -67,8 +71,16 @@ def load_subaperture_folder(folder: str | Path, calinfo: str | Path | None = Non
     H comes from ``CalInfo.json`` (LF Toolbox ``EstCamIntrinsicsH``, 1-based, uncropped
     ``LFSize``); the cropped views are assumed centred in the uncropped LF, so the crop offset
     is ``(uncropped - cropped) // 2`` per axis. Without a CalInfo, H is the identity.
-    Values are scaled to [0, 1]. Raises FileNotFoundError / ValueError on missing or
-    inconsistent views.
+    Values are scaled to [0, 1].
+
+    ``h_check`` (with a CalInfo only): ``correct`` (default) checks H against the views'
+    own features (:func:`rlff.calib.check_h`, one RLFF extraction, ~0.2 s for 10x10x256x256)
+    and, when it does not fit, issues an :class:`rlff.calib.HCalibrationWarning` with the
+    figures and applies the correction the data determine (views re-ordered when the folder
+    indexes the view grid from the other end -- the real F01 export does -- or the view-pixel
+    coupling refined); ``warn`` only warns; ``off`` skips the check. The result is in
+    ``metadata["h_check"]``. Raises FileNotFoundError / ValueError on missing or
+    inconsistent views or an unknown mode.
     """
     folder = Path(folder)
     views: dict[tuple[int, int], Path] = {}
@@ -91,6 +103,8 @@ def load_subaperture_folder(folder: str | Path, calinfo: str | Path | None = Non
         if img.shape != first.shape:
             raise ValueError(f"{p.name}: shape {img.shape} differs from {first.shape}")
         data[r, c] = img
+    if h_check not in H_CHECK_MODES:
+        raise ValueError(f"h_check must be one of {H_CHECK_MODES}, got {h_check!r}")
     if view_order not in ("auto", "row_col", "col_row"):
         raise ValueError(f"view_order must be auto, row_col or col_row, got {view_order!r}")
     if view_order == "auto":
@@ -111,6 +125,12 @@ def load_subaperture_folder(folder: str | Path, calinfo: str | Path | None = Non
         H = toolbox_H_to_zero_based(H1, (i0, j0, k0, l0))
         meta.update(calinfo=str(cal_path), toolbox_H_one_based=H1.tolist(),
                     crop_offset_ijkl=[i0, j0, k0, l0])
+        lf = LightField(data, H, 1.0, metadata=meta)
+        if h_check == "off":
+            return lf
+        check = check_h(lf, allow_correction=h_check == "correct")
+        warn_h_check(check, stacklevel=2)
+        return apply_h_check(lf, check)
     return LightField(data, H, 1.0, metadata=meta)
 
 

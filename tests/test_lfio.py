@@ -60,7 +60,7 @@ def test_missing_fields_are_named() -> None:
 
 def test_f01_subaperture_folder_with_converted_H(real_data) -> None:
     folder = real_data / "lytro_f01_flowers"
-    lf = load_subaperture_folder(folder)
+    lf = load_subaperture_folder(folder, h_check="off")  # the H check: tests/test_h_check.py
     assert lf.data.shape == (10, 10, 256, 256, 3)
     assert lf.data.min() >= 0.0 and lf.data.max() <= 1.0 and lf.data.std() > 0.01
     cal = json.loads((folder / "CalInfo.json").read_text())
@@ -100,7 +100,7 @@ def test_f01_view_order_is_detected_from_the_disparity(real_data) -> None:
     import cv2
 
     folder = real_data / "lytro_f01_flowers"
-    lf = load_subaperture_folder(folder)
+    lf = load_subaperture_folder(folder, h_check="off")
     assert lf.metadata["view_order"] == "col_row"  # this export steps RR horizontally
 
     def shift(a, b):
@@ -112,7 +112,7 @@ def test_f01_view_order_is_detected_from_the_disparity(real_data) -> None:
     assert abs(dx) > 3 and abs(dy) < 0.5
     dx, dy = shift(lf.view(0, 5), lf.view(9, 5))  # along a view column: vertical disparity
     assert abs(dy) > 3 and abs(dx) < 0.5
-    named = load_subaperture_folder(folder, view_order="row_col")
+    named = load_subaperture_folder(folder, view_order="row_col", h_check="off")
     assert np.array_equal(named.view(2, 7), lf.view(7, 2))
     with pytest.raises(ValueError, match="view_order"):
         load_subaperture_folder(folder, view_order="sideways")
