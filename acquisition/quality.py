@@ -72,7 +72,8 @@ class Verdict:
             "trajectory_error_deg": self.trajectory_error_deg,
             "model_n_frames": self.model_n_frames, "queue_length": self.queue_length,
             "lag_s": self.lag_s, "decode_s": a.decode_s, "extract_s": a.extract_s,
-            "register_s": self.register_s, "passed": self.passed, "reason": self.reason}
+            "register_s": self.register_s, "passed": self.passed, "reason": self.reason,
+            "h_check": a.h_check, "h_check_message": a.h_check_message}
         return {k: v for k, v in body.items() if not (isinstance(v, float) and math.isnan(v))}
 
     def note(self) -> str:
@@ -83,7 +84,9 @@ class Verdict:
         return (f"check pose {a.pose_index}/{a.attempt}: {reg}, {a.n_rlff} RLFF "
                 f"({100 * a.refracted_fraction if a.n_rlff else 0:.0f}% refracted){err}, "
                 f"lag {self.lag_s:.1f} s, queue {self.queue_length}"
-                + ("" if self.passed else f" - {self.reason}"))
+                + ("" if self.passed else f" - {self.reason}")
+                + (" - H does not fit the data (see /quality/status h_check_message)"
+                   if a.h_check in ("inconsistent", "corrected") else ""))
 
 
 def judge(analysis: CaptureAnalysis, q: QualitySection) -> tuple[bool, str]:

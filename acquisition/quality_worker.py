@@ -54,7 +54,8 @@ class CaptureAnalysis:
     ``saturated_fraction`` share of raw sensor pixels at the white level, ``sharpness`` variance
     of the Laplacian of the central view (grey, [0, 1] intensities; higher is sharper),
     ``decode_s`` / ``extract_s`` wall times in the worker, ``error`` a message when the capture
-    could not be decoded (then ``features`` is None).
+    could not be decoded (then ``features`` is None), ``h_check`` / ``h_check_message`` H
+    checked against the capture's RLFFs (:attr:`rlff.analysis.FrameAnalysis.h_check`).
     """
 
     pose_index: int
@@ -70,6 +71,8 @@ class CaptureAnalysis:
     error: str = ""
     features: FrameFeatures | None = field(default=None, repr=False)
     rlff: RLFFSet | None = field(default=None, repr=False)
+    h_check: str = ""
+    h_check_message: str = ""
 
     @property
     def refracted_fraction(self) -> float:
@@ -115,4 +118,5 @@ def analyse_capture(job: AnalysisJob, keep_rlff: bool = False) -> CaptureAnalysi
         n_keypoints=features.views[0].n if features is not None else 0,
         saturated_fraction=r.saturated_fraction, sharpness=r.sharpness, decode_s=r.decode_s,
         extract_s=r.extract_s, error=r.error, features=features,
-        rlff=r.rlff if keep_rlff and not r.error else None)
+        rlff=r.rlff if keep_rlff and not r.error else None, h_check=r.h_check,
+        h_check_message=r.h_check_message)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from rlff.calib import check_h
 from rlff.features import RLFFSet, extract_rlff
 from rlff.lytro.calibration import CalibrationStore
 from rlff.lytro.container import read_lfr
@@ -40,7 +41,10 @@ class FrameAnalysis:
     central view ([0, 1] intensities; higher is sharper); ``decode_s`` / ``extract_s`` wall
     times; ``error`` a message when decoding or extraction failed; ``features`` the SfM
     features per method (none when decoding failed; the RLFF methods' have no features when
-    extraction failed); ``rlff`` the RLFF set (empty when extraction failed).
+    extraction failed); ``rlff`` the RLFF set (empty when extraction failed);
+    ``h_check`` the verdict of H checked against these RLFFs (:func:`rlff.calib.check_h`:
+    "ok", "inconsistent", "corrected" = a correction exists, "inconclusive"; "" when not
+    run) and ``h_check_message`` its figures when H does not fit.
     """
 
     n_rlff: int = 0
@@ -52,6 +56,8 @@ class FrameAnalysis:
     error: str = ""
     features: dict[str, FrameFeatures] = field(default_factory=dict, repr=False)
     rlff: RLFFSet = field(default_factory=RLFFSet.empty, repr=False)
+    h_check: str = ""
+    h_check_message: str = ""
 
     @property
     def refracted_fraction(self) -> float:
@@ -107,5 +113,8 @@ def analyse_lfr(lfr: bytes, store: CalibrationStore, settings: AnalysisSettings,
         result.features = {}
     result.n_rlff = len(result.rlff)
     result.n_refracted = int(np.count_nonzero(result.rlff.refracted))
+    if result.n_rlff:  # H against this capture's own features (no second extraction)
+        check = check_h(lf, result.rlff)
+        result.h_check, result.h_check_message = check.verdict, check.message()
     result.extract_s = time.perf_counter() - t1
     return result

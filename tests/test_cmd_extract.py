@@ -60,3 +60,23 @@ def test_extract_errors(lf_npz: Path, tmp_path: Path, capsys) -> None:
     with pytest.raises(SystemExit) as exc:  # argparse rejects an unknown mode
         main(["extract", str(lf_npz), "--out", str(tmp_path / "f"), "--mode", "bogus"])
     assert exc.value.code == 2
+
+
+def test_extract_checks_h_and_corrects_a_flipped_view_grid(lf_npz: Path, tmp_path: Path,
+                                                           capsys) -> None:
+    from rlff.lightfield import LightField
+
+    lf = LightField.load_npz(lf_npz)
+    flipped = LightField(np.ascontiguousarray(lf.data[::-1, ::-1]), lf.H, lf.D)
+    path = flipped.save_npz(tmp_path / "flipped.npz")
+    out = tmp_path / "f.npz"
+    assert main(["extract", str(path), "--out", str(out), "--h-check", "warn"]) == 0
+    err = capsys.readouterr().err
+    assert "warning (H check)" in err and "front of the camera" in err
+    assert np.median(RLFFSet.load_npz(out).pz1) < 0  # left as it was: depths behind the camera
+    assert main(["extract", str(path), "--out", str(out)]) == 0
+    assert "extracted again with the corrected H" in capsys.readouterr().err
+    feats = RLFFSet.load_npz(out)
+    assert abs(float(np.median(feats.pz1[~feats.refracted])) - 0.5) < 0.05
+    assert main(["extract", str(lf_npz), "--out", str(out)]) == 0
+    assert "H check" not in capsys.readouterr().err  # a right H: no warning

@@ -147,3 +147,20 @@ def test_too_few_features_is_inconclusive() -> None:
     flat = LightField(np.full((5, 5, 32, 32), 0.5, np.float32), np.eye(5))
     check = check_h(flat)
     assert check.verdict == "inconclusive" and check.fits
+    tiny = LightField(np.random.default_rng(0).uniform(size=(5, 5, 8, 8)), np.eye(5))
+    assert check_h(tiny).verdict == "inconclusive"  # too small for RLFF: no exception
+
+
+def test_per_capture_analysis_reports_the_h_check() -> None:
+    """The on-line quality check and `check` see the verdict (rlff.analysis)."""
+    from rlff.analysis import AnalysisSettings, analyse_lfr
+    from rlff.lytro.calibration import CalibrationStore
+    from sim.world.lenslet import LensletSettings
+
+    settings = SceneSettings(lenslet=LensletSettings(width_px=640, height_px=448))
+    world = SimWorld(settings)
+    lfr = world.capture_lfr(settings.nominal_camera.to_pose())
+    result = analyse_lfr(lfr, CalibrationStore(world.calibration_archive()),
+                         AnalysisSettings(("rlff-mono",)))
+    assert result.n_rlff > 0 and result.h_check in ("ok", "inconclusive")
+    assert result.h_check_message == ""

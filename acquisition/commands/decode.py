@@ -52,6 +52,21 @@ class DecodeSummary:
     written: list[Path] = field(default_factory=list)
     skipped: list[Path] = field(default_factory=list)
     missing: list[str] = field(default_factory=list)
+    h_warnings: list[str] = field(default_factory=list)  # H checked against the data
+    h_checked_keys: set[bytes] = field(default_factory=set, repr=False)
+
+    def check_h_once(self, lf) -> None:  # lf: LightField
+        """Check the first light field decoded with each H against its own features
+        (:func:`rlff.calib.check_h`, ~0.5 s full size); keeps the warning text."""
+        from rlff.calib import check_h
+
+        key = np.asarray(lf.H).tobytes()
+        if key in self.h_checked_keys:
+            return
+        self.h_checked_keys.add(key)
+        check = check_h(lf)
+        if not check.fits:
+            self.h_warnings.append(check.message())
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -71,6 +86,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="re-decode captures whose .npz already exists")
     p.add_argument("--compress", action="store_true",
                    help="zip-compress the .npz (about 2x smaller, much slower)")
+    p.add_argument("--no-h-check", action="store_true",
+                   help="do not check H against the first decoded light field's features")
     return p
 
 
@@ -85,13 +102,17 @@ def run(args: argparse.Namespace) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     with src.open("rb") as f:
         is_session = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
+    h_check = not getattr(args, "no_h_check", False)
     if is_session:
         summary = decode_session(src, out_dir, args.calibration, views=args.views,
                                  eslf=args.eslf, overwrite=args.overwrite,
-                                 compress=args.compress)
+                                 compress=args.compress, h_check=h_check)
     else:
         summary = decode_file(src, out_dir, args.calibration, views=args.views, eslf=args.eslf,
-                              overwrite=args.overwrite, compress=args.compress)
+                              overwrite=args.overwrite, compress=args.compress,
+                              h_check=h_check)
+    for text in summary.h_warnings:
+        console.print(f"[bold yellow]warning (H check)[/]: {text}")
     console.print(f"decoded {len(summary.written)}, skipped {len(summary.skipped)} already "
                   f"decoded, into [bold]{out_dir}[/]")
     if summary.missing:
@@ -110,8 +131,9 @@ def _store(source: bytes | Path, cache_dir: Path):  # -> CalibrationStore
 
 def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: bool = False,
                 eslf: bool = False, overwrite: bool = False,
-                compress: bool = False) -> DecodeSummary:
+                compress: bool = False, h_check: bool = False) -> DecodeSummary:
     """Decode one LFR file with a caldata archive into ``out_dir`` (see module docstring).
+    ``h_check``: check H against the decoded light field (warnings in ``h_warnings``).
 
     Raises DecodeCommandError without ``calibration``, and the decoder's typed errors."""
     if calibration is None:
@@ -123,14 +145,17 @@ def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: b
         summary.skipped.append(target)
         return summary
     store = _store(Path(calibration), out_dir)
-    _decode_one(path.read_bytes(), store, target, views, eslf, compress, {})
+    lf = _decode_one(path.read_bytes(), store, target, views, eslf, compress, {})
     summary.written.append(target)
+    if h_check:
+        summary.check_h_once(lf)
     return summary
 
 
 def _decode_one(lfr_bytes: bytes, store, target: Path, views: bool, eslf: bool,
-                compress: bool, buffers: dict[tuple[int, ...], np.ndarray]) -> None:
-    """Decode, save ``target`` atomically and the PNGs; reuses ``buffers`` by LF shape."""
+                compress: bool, buffers: dict[tuple[int, ...], np.ndarray]):  # -> LightField
+    """Decode, save ``target`` atomically and the PNGs; reuses ``buffers`` by LF shape (the
+    returned light field's data is that buffer: valid until the next call)."""
     from rlff.lytro.container import read_lfr
     from rlff.lytro.decode import decode_lfr, frame_info, output_shape
 
@@ -146,6 +171,7 @@ def _decode_one(lfr_bytes: bytes, store, target: Path, views: bool, eslf: bool,
     stem = target.with_suffix("")
     write_pngs(lf, stem, views, eslf)
     buffers[shape] = lf.data
+    return lf
 
 
 def write_pngs(lf, stem: Path, views: bool, eslf: bool) -> list[Path]:
@@ -176,10 +202,12 @@ def write_pngs(lf, stem: Path, views: bool, eslf: bool) -> list[Path]:
 # ---- a session -------------------------------------------------------------------------------
 def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *,
                    views: bool = False, eslf: bool = False, overwrite: bool = False,
-                   compress: bool = False) -> DecodeSummary:
+                   compress: bool = False, h_check: bool = False) -> DecodeSummary:
     """Decode every good capture of a session MCAP (one ``.npz`` per capture, see module
-    docstring), streaming the attachments once. Raises MissingCalibration when the session
-    has no calibration and ``calibration`` is None; SessionFileError for unreadable files."""
+    docstring), streaming the attachments once; ``h_check`` checks H against the first
+    capture decoded with each H (warnings in ``h_warnings``). Raises MissingCalibration when
+    the session has no calibration and ``calibration`` is None; SessionFileError for
+    unreadable files."""
     from rlff.session_format import CALIBRATION_ATTACHMENT, read_session
 
     contents = read_session(path)
@@ -209,8 +237,10 @@ def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *
         for name, data in _captures(contents, pending):
             bar.update(task, name=Path(name).stem)
             target = pending.pop(name)  # a duplicated attachment is decoded once
-            _decode_one(data, store, target, views, eslf, compress, buffers)
+            lf = _decode_one(data, store, target, views, eslf, compress, buffers)
             summary.written.append(target)
+            if h_check:
+                summary.check_h_once(lf)
             bar.advance(task)
     return summary
 

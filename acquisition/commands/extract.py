@@ -38,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="fast: track from the central view (default); paper: SIFT in every "
                    "view as in Tsai et al. 2021 (much slower)")
     p.add_argument("--overlay", type=Path, help="overlay PNG (default <out>_overlay.png)")
+    p.add_argument("--h-check", choices=["correct", "warn", "off"], default="correct",
+                   help="check H against the features (default: warn and, when the data "
+                   "determine a correction, apply it and extract again)")
     return p
 
 
@@ -69,10 +72,20 @@ def load_lightfield(path: Path, calibration: Path | None):  # -> LightField
 
 def run(args: argparse.Namespace) -> int:
     """Run ``extract``; returns 0 (errors are raised, typed)."""
+    from rlff.calib import apply_h_check, check_h
     from rlff.features import extract_rlff, render_overlay_png
 
     lf = load_lightfield(Path(args.input), args.calibration)
     rlffs = extract_rlff(lf, mode=args.mode)
+    mode = getattr(args, "h_check", "correct")
+    if mode != "off":
+        check = check_h(lf, rlffs, allow_correction=mode == "correct")
+        if not check.fits:
+            console.print(f"[bold yellow]warning (H check)[/]: {check.message()}")
+        if check.verdict == "corrected":
+            lf = apply_h_check(lf, check)
+            rlffs = extract_rlff(lf, mode=args.mode)
+            console.print("features extracted again with the corrected H")
     out = Path(args.out)
     if out.suffix != ".npz":
         out = out.with_name(out.name + ".npz")

@@ -38,7 +38,7 @@ from rlff.calib.h_refine import (
     reindex_views,
     view_grid_symmetries,
 )
-from rlff.features import RLFFSet, extract_rlff
+from rlff.features import RLFFError, RLFFSet, extract_rlff
 from rlff.lightfield import LightField
 
 MIN_FEATURES = 30  # fewer features: inconclusive (no verdict, no warning)
@@ -136,12 +136,15 @@ def check_h(lf: LightField, features: RLFFSet | None = None,
     """Check ``lf.H`` against ``lf``'s own features; find a correction if it does not fit.
 
     ``features``: RLFFs already extracted from ``lf`` with ``lf.H`` (then nothing is
-    extracted); otherwise up to :data:`CHECK_MAX_FEATURES` are (blocks ~0.1-0.5 s). Raises
-    only what :func:`rlff.extract_rlff` raises for an unusable light field; data it cannot
-    judge give verdict "inconclusive".
+    extracted); otherwise up to :data:`CHECK_MAX_FEATURES` are (blocks ~0.1-0.5 s). Never
+    raises for data it cannot judge (too few features, views too small for RLFF): verdict
+    "inconclusive".
     """
     if features is None:
-        features = extract_rlff(lf, max_features=CHECK_MAX_FEATURES)
+        try:
+            features = extract_rlff(lf, max_features=CHECK_MAX_FEATURES)
+        except RLFFError:
+            return HCheck("inconclusive", None)
     A = finite_rows(flows_from_features(features, lf.H, lf.D))
     if len(A) < MIN_FEATURES:
         return HCheck("inconclusive", None)
