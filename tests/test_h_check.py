@@ -157,10 +157,11 @@ def test_per_capture_analysis_reports_the_h_check() -> None:
     from rlff.lytro.calibration import CalibrationStore
     from sim.world.lenslet import LensletSettings
 
-    settings = SceneSettings(lenslet=LensletSettings(width_px=640, height_px=448))
+    # big enough for ~90 RLFFs (a smaller sensor gives too few for a verdict)
+    settings = SceneSettings(lenslet=LensletSettings(width_px=1280, height_px=896))
     world = SimWorld(settings)
     lfr = world.capture_lfr(settings.nominal_camera.to_pose())
     result = analyse_lfr(lfr, CalibrationStore(world.calibration_archive()),
                          AnalysisSettings(("rlff-mono",)))
-    assert result.n_rlff > 0 and result.h_check in ("ok", "inconclusive")
+    assert result.n_rlff >= 30 and result.h_check == "ok"  # decoder's H = simulator's
     assert result.h_check_message == ""
