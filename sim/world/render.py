@@ -13,6 +13,7 @@ Large batches are split into chunks and cast on two threads (numpy and OpenCV re
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
@@ -215,10 +216,13 @@ def lightfield_rays(H: np.ndarray, shape: tuple[int, int, int, int],
 
 
 def render_lightfield(scene: Scene, camera_pose: Pose, H: np.ndarray, D: float,
-                      shape: tuple[int, int, int, int], supersampling: int = 1) -> LightField:
+                      shape: tuple[int, int, int, int], supersampling: int = 1,
+                      ray_map: Callable[[np.ndarray], np.ndarray] | None = None) -> LightField:
     """Render a (J, I, L, K, 3) RGB float32 light field in [0, 1] with intrinsics ``H``.
 
     ``supersampling`` n > 1 averages n x n rays spread over each pixel (anti-aliasing).
+    ``ray_map`` (optional) maps H's rays (N, 4) to the rays actually traced (true optics that
+    depart from H); the result still carries ``H``.
     """
     J, I, L, K = shape
     data = np.zeros((J, I, L, K, 3), np.float32)
@@ -229,6 +233,8 @@ def render_lightfield(scene: Scene, camera_pose: Pose, H: np.ndarray, D: float,
         for dy in offsets:
             for dx in offsets:
                 rays = lightfield_rays(H, shape, (dx, dy), rows)
+                if ray_map is not None:
+                    rays = ray_map(rays)
                 rgb = render_ray_array(scene, camera_pose, rays, D)
                 data[rows.start:rows.stop] += rgb.reshape(len(rows), I, L, K, 3)
     if supersampling > 1:

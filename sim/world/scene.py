@@ -22,6 +22,7 @@ from pydantic import Field, model_validator
 from drivers.settings import PoseSpec, StrictModel
 from sim.world.lenslet import LensletSettings
 from sim.world.textures import TextureSettings
+from sim.world.true_optics import TrueOpticsSettings
 
 Vec3 = tuple[float, float, float]
 T_EPS = 1e-9  # smallest accepted ray parameter, m
@@ -249,6 +250,9 @@ class SceneSettings(StrictModel):
         default_factory=lambda: PoseSpec(xyz_m=(0.4, 0.0, 0.6), rotvec_rad=(math.pi, 0.0, 0.0)),
         description="a camera pose (base frame) that sees the scene; for demos and tests")
     max_bounces: int = Field(8, ge=1, le=64, description="surface interactions per ray")
+    true_optics: TrueOpticsSettings | None = Field(
+        None, description="how the camera's real optics depart from the metadata model and "
+        "the nominal camera-in-flange (sim/world/true_optics.py); None: they do not")
     lenslet: LensletSettings | None = Field(
         None, description="lenslet sensor model of LFR captures; None: its defaults with "
         "D_m = camera.plane_separation_m")

@@ -42,9 +42,20 @@ class SimWorld:
 
     # ---- rendering ---------------------------------------------------------------------------
     def render_lightfield(self, camera_pose: Pose) -> LightField:
-        """RGB float32 light field in [0, 1] seen from ``camera_pose`` (camera in base frame)."""
-        return render_lightfield(self.scene, camera_pose, self.H, self.D, self.lf_shape,
-                                 self.settings.camera.supersampling)
+        """RGB float32 light field in [0, 1] seen from ``camera_pose`` (camera in base frame).
+
+        With ``settings.true_optics`` the rays traced are the true ones (and from the true
+        camera pose) while the light field carries the model's ``H``."""
+        to = self.settings.true_optics
+        if to is None:
+            return render_lightfield(self.scene, camera_pose, self.H, self.D, self.lf_shape,
+                                     self.settings.camera.supersampling)
+        per_px = (self.H[2, 2], self.H[3, 3])
+        lf = render_lightfield(self.scene, to.camera_pose(camera_pose), self.H, self.D,
+                               self.lf_shape, self.settings.camera.supersampling,
+                               ray_map=lambda rays: to.true_rays(rays, self.D, per_px))
+        lf.metadata["camera_pose"] = camera_pose.to_dict()
+        return lf
 
     def render_rays(self, camera_pose: Pose, rays: np.ndarray) -> np.ndarray:
         """Radiance (N, 3) float32 of camera-frame rays (N, 4) = (s, t, u, v) with this ``D``."""
@@ -91,10 +102,20 @@ class SimWorld:
     def capture_lfr(self, camera_pose: Pose, serial: str = "SIM0000001",
                     frame_index: int = 0) -> bytes:
         """A raw LFR file (bytes) of a picture taken at ``camera_pose``: the lenslet model's
-        sensor image of this scene, with shot / read noise drawn from (seed, frame_index), so
+        sensor image of this scene (through ``settings.true_optics`` when set; the metadata
+        stays the model's), with shot / read noise drawn from (seed, frame_index), so
         the same arguments give the same bytes."""
         rng = np.random.default_rng([self.settings.seed, int(frame_index)])
-        raw = self.lenslet.raw_image(lambda rays: self.render_rays(camera_pose, rays), rng)
+        to = self.settings.true_optics
+        if to is None:
+            raw = self.lenslet.raw_image(lambda rays: self.render_rays(camera_pose, rays), rng)
+        else:  # the model's rays -> the true ones, from the true camera pose
+            h = self.lenslet.lightfield_H()
+            per_px = (float(np.hypot(*h[2, 2:4])), float(np.hypot(*h[3, 2:4])))
+            true_pose = to.camera_pose(camera_pose)
+            raw = self.lenslet.raw_image(
+                lambda rays: self.render_rays(true_pose, to.true_rays(rays, self.D, per_px)),
+                rng)
         return bytes(self.lenslet.to_lfr(raw, serial, frame_index))
 
     def calibration_archive(self) -> bytes:
