@@ -136,6 +136,13 @@ class Scene:
             opaque.append(TexturedPlane(np.asarray(ps.center_m, float), normal, e1, e2,
                                         (ps.size_m[0] / 2, ps.size_m[1] / 2), tex,
                                         tex.shape[1] / ps.size_m[0], name=f"plane{n}"))
+        for n, bs in enumerate(settings.boards):
+            normal = unit(bs.normal, "board normal")
+            e1, e2 = plane_axes(normal, bs.x_hint)
+            tex = bs.texture()
+            w, h = bs.spec().size_m
+            opaque.append(TexturedPlane(np.asarray(bs.center_m, float), normal, e1, e2,
+                                        (w / 2, h / 2), tex, tex.shape[1] / w, name=f"board{n}"))
         for n, ob in enumerate(settings.lambertian_objects):
             seed = (ob.texture.seed if ob.texture.seed is not None
                     else settings.seed * 1000 + 500 + n)

@@ -20,6 +20,7 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.settings import PoseSpec, StrictModel
+from sim.world.board import BoardSettings
 from sim.world.lenslet import LensletSettings
 from sim.world.textures import TextureSettings
 from sim.world.true_optics import TrueOpticsSettings
@@ -250,6 +251,8 @@ class SceneSettings(StrictModel):
         default_factory=lambda: PoseSpec(xyz_m=(0.4, 0.0, 0.6), rotvec_rad=(math.pi, 0.0, 0.0)),
         description="a camera pose (base frame) that sees the scene; for demos and tests")
     max_bounces: int = Field(8, ge=1, le=64, description="surface interactions per ray")
+    boards: list[BoardSettings] = Field(
+        default_factory=list, description="ChArUco calibration boards (sim/world/board.py)")
     true_optics: TrueOpticsSettings | None = Field(
         None, description="how the camera's real optics depart from the metadata model and "
         "the nominal camera-in-flange (sim/world/true_optics.py); None: they do not")
@@ -259,8 +262,9 @@ class SceneSettings(StrictModel):
 
     @model_validator(mode="after")
     def _something(self) -> SceneSettings:
-        if not self.planes and not self.lambertian_objects:
-            raise ValueError("scene has no textured surface: add a plane or lambertian object")
+        if not self.planes and not self.lambertian_objects and not self.boards:
+            raise ValueError("scene has no textured surface: add a plane, a lambertian object "
+                             "or a board")
         for c in self.background_rgb:
             if not 0.0 <= c <= 1.0:
                 raise ValueError(f"background_rgb {self.background_rgb} must lie in [0, 1]")

@@ -18,7 +18,7 @@ from sim.world.groundtruth import GroundTruth, ground_truth, project_point
 from sim.world.lenslet import LensletCamera
 from sim.world.objects import Scene
 from sim.world.render import render_lightfield, render_ray_array
-from sim.world.scene import SceneSettings
+from sim.world.scene import SceneSettings, plane_axes, unit
 
 
 class SimWorldError(RuntimeError):
@@ -76,6 +76,12 @@ class SimWorld:
         :func:`sim.world.groundtruth.project_point` (returns kl, refractor, converged, visible)."""
         return project_point(self.scene, camera_pose, points_base, self.H, self.D,
                              self.lf_shape)
+
+    def board_pose(self, index: int = 0) -> Pose:
+        """Pose of ``settings.boards[index]``'s board frame (OpenCV ChArUco convention) in the
+        base frame. Raises IndexError when there is no such board."""
+        bs = self.settings.boards[index]
+        return bs.board_pose(*plane_axes(unit(bs.normal, "board normal"), bs.x_hint))
 
     def preview_png(self, camera_pose: Pose) -> bytes:
         """Central view as an 8-bit RGB PNG (rendered on the fly)."""
