@@ -212,4 +212,5 @@ def _describe(error: ValidationError, prefix: str = "") -> str:
     return f"{field} = {shown}: {msg}"
 
 
-_TRAJECTORY_TYPES = {"linear", "approach", "diagonal", "grid", "arc", "waypoints"}
+_TRAJECTORY_TYPES = {"linear", "approach", "diagonal", "grid", "arc", "waypoints",
+                     "calibration"}

@@ -165,6 +165,63 @@ class WaypointsTrajectory(StrictModel):
         return [Pose(np.array(r[:3]), rotvec_to_matrix(r[3:])) for r in rows]
 
 
+class CalibrationTrajectory(StrictModel):
+    """Poses viewing a calibration board (``rlff-capture calibrate``): at every distance in
+    ``distances_m`` from the aim point, one pose straight along the board normal and, for
+    every tilt in ``tilts_deg`` (angle between the optical axis and the normal), poses from
+    ``n_azimuths`` directions evenly around the normal (so a tilt appears as +- tilt). Aim
+    points cycle over the board centre and ``aim_spread_m`` either side along the board axes,
+    so the board falls on different parts of the field of view; ``roll_deg`` rolls the camera
+    about its axis alternately. Always aimed at the board; ``up`` picks the image's up
+    direction (must not be the normal)."""
+
+    type: Literal["calibration"]
+    board_center_m: Vec3
+    board_normal: Vec3 = (0.0, 0.0, 1.0)
+    distances_m: list[float] = Field(min_length=1)
+    tilts_deg: list[float] = Field(default_factory=lambda: [20.0, 35.0], min_length=1)
+    n_azimuths: int = Field(4, ge=2, le=36)
+    aim_spread_m: float = Field(0.0, ge=0)
+    roll_deg: list[float] = Field(default_factory=lambda: [0.0])
+    up: Vec3 = (1.0, 0.0, 0.0)
+
+    @model_validator(mode="after")
+    def _geometry(self) -> CalibrationTrajectory:
+        if min(self.distances_m) <= 0:
+            raise ValueError(f"distances_m {self.distances_m} must all be positive")
+        if not all(0 < t < 80 for t in self.tilts_deg):
+            raise ValueError(f"tilts_deg {self.tilts_deg} must lie in (0, 80)")
+        if max(self.tilts_deg) < 30:
+            raise ValueError(f"tilts_deg {self.tilts_deg}: a calibration needs tilts of at "
+                             "least 30 deg (focal length and distortion are not separable "
+                             "from views that all face the board)")
+        n = _unit(self.board_normal, "board_normal")
+        if np.linalg.norm(np.cross(n, _unit(self.up, "up"))) < 0.5:
+            raise ValueError("up must not be (nearly) parallel to board_normal")
+        return self
+
+    def poses(self) -> list[Pose]:
+        n = _unit(self.board_normal, "board_normal")
+        e1 = _unit(np.cross(self.up, n), "up x board_normal")
+        e2 = np.cross(n, e1)
+        c = np.asarray(self.board_center_m, float)
+        aims = [c] + [c + sign * self.aim_spread_m * e for e in (e1, e2) for sign in (1, -1)]
+        if self.aim_spread_m == 0:
+            aims = [c]
+        out: list[Pose] = []
+        for d in self.distances_m:
+            dirs = [n] + [math.cos(math.radians(t)) * n + math.sin(math.radians(t))
+                          * (math.cos(a) * e1 + math.sin(a) * e2)
+                          for t in self.tilts_deg
+                          for a in np.arange(self.n_azimuths) * 2 * math.pi / self.n_azimuths]
+            for v in dirs:
+                aim = aims[len(out) % len(aims)]
+                roll = math.radians(self.roll_deg[len(out) % len(self.roll_deg)])
+                pose = Pose.look_at(aim + d * v, aim, self.up)
+                out.append(pose @ Pose(np.zeros(3), rotvec_to_matrix([0.0, 0.0, roll])))
+        return out
+
+
 def load_waypoints(path: Path | None) -> list[tuple[float, ...]]:
     """Read ``x,y,z,rx,ry,rz`` rows from CSV (header optional) or YAML (list of 6-lists).
 
@@ -195,7 +252,7 @@ def load_waypoints(path: Path | None) -> list[tuple[float, ...]]:
 
 TrajectorySpec = Annotated[
     LinearTrajectory | ApproachTrajectory | DiagonalTrajectory | GridTrajectory
-    | ArcTrajectory | WaypointsTrajectory, Field(discriminator="type")]
+    | ArcTrajectory | WaypointsTrajectory | CalibrationTrajectory, Field(discriminator="type")]
 
 
 def _unit(v: object, name: str) -> np.ndarray:
