@@ -12,7 +12,7 @@ records is first mapped from the model's ray to the *true* ray:
 * ``principal_point_offset_px``: the optical axis is this many light-field pixels ``(k, l)``
   from where the model puts it (shifts the directions);
 * ``radial_k``: radial distortion ``(k1, k2)`` of the normalised directions
-  ``d = (u, v) / D``: ``d' = d (1 + k1 |d|^2 + k2 |d|^4)``;
+  ``d = (u, v) / D`` (after the terms above): ``d' = d (1 + k1 |d|^2 + k2 |d|^4)``;
 * ``camera_offset``: the true camera pose in the nominal camera frame (the true
   camera-in-flange differs from the config's by this transform).
 
@@ -55,11 +55,11 @@ class TrueOpticsSettings(StrictModel):
         r = np.array(rays, dtype=np.float64, copy=True)
         pp = np.asarray(self.principal_point_offset_px, dtype=float) * np.asarray(u_per_px)
         d = (r[:, 2:4] - pp) * self.focal_scale / D
+        if self.focus_distance_m is not None:
+            d -= r[:, 0:2] / self.focus_distance_m
         k1, k2 = self.radial_k
-        if k1 or k2:
+        if k1 or k2:  # distortion of the ray direction, as the LF Toolbox models it
             rr = np.sum(d * d, axis=1, keepdims=True)
             d = d * (1.0 + k1 * rr + k2 * rr * rr)
         r[:, 2:4] = d * D
-        if self.focus_distance_m is not None:
-            r[:, 2:4] -= r[:, 0:2] * (D / self.focus_distance_m)
         return r
