@@ -18,6 +18,7 @@ import yaml
 from pydantic import Field, model_validator
 
 from drivers.settings import PoseSpec, StrictModel
+from rlff.calib.board import BoardError, CharucoBoardSpec
 from rlff.geometry import Pose, rotvec_to_matrix
 
 Vec3 = tuple[float, float, float]
@@ -165,6 +166,27 @@ class WaypointsTrajectory(StrictModel):
         return [Pose(np.array(r[:3]), rotvec_to_matrix(r[3:])) for r in rows]
 
 
+class CalibrationBoard(StrictModel):
+    """The printed ChArUco board as measured (``trajectory.board``; rlff.calib.board)."""
+
+    squares: tuple[int, int] = (5, 4)
+    square_m: float = Field(0.03, gt=0, description="measured square side, m")
+    marker_m: float = Field(0.022, gt=0, description="measured marker side, m")
+    dictionary: str = "DICT_4X4_50"
+
+    def spec(self) -> CharucoBoardSpec:
+        return CharucoBoardSpec(tuple(self.squares), self.square_m, self.marker_m,
+                                self.dictionary)
+
+    @model_validator(mode="after")
+    def _valid(self) -> CalibrationBoard:
+        try:
+            self.spec()
+        except BoardError as e:
+            raise ValueError(str(e)) from None
+        return self
+
+
 class CalibrationTrajectory(StrictModel):
     """Poses viewing a calibration board (``rlff-capture calibrate``): at every distance in
     ``distances_m`` from the aim point, one pose straight along the board normal and, for
@@ -176,6 +198,7 @@ class CalibrationTrajectory(StrictModel):
     direction (must not be the normal)."""
 
     type: Literal["calibration"]
+    board: CalibrationBoard = Field(default_factory=CalibrationBoard)
     board_center_m: Vec3
     board_normal: Vec3 = (0.0, 0.0, 1.0)
     distances_m: list[float] = Field(min_length=1)

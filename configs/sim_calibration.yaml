@@ -37,6 +37,11 @@ capture:
 
 trajectory:
   type: calibration
+  board:                       # the printed board, as measured (the simulated one below)
+    squares: [5, 4]
+    square_m: 0.03
+    marker_m: 0.022
+    dictionary: DICT_4X4_50
   board_center_m: [0.4, 0.0, 0.002]
   board_normal: [0.0, 0.0, 1.0]
   distances_m: [0.25, 0.32, 0.4]
