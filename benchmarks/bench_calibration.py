@@ -1,0 +1,134 @@
+"""Calibration benchmark: a simulated board session through ``rlff-capture calibrate``.
+
+Runs (or takes with ``--session``) the ``configs/sim_calibration.yaml`` session -- a simulated
+camera whose true optics depart from the metadata model (focus not at infinity, focal scale,
+principal-point offset, radial distortion, camera-in-flange off by mm and a degree) -- then
+prints, against the issue's targets:
+
+* wall time of the calibration (decoding + corners + fit + hand-eye) per capture;
+* H's scale entries vs truth (%; target within 1 %), principal point (px; 0.5 px),
+  distortion's effect over the view (px; 0.2 px), camera-in-flange (mm, deg; 1 mm, 0.2 deg)
+  next to the config's nominal one, the RMS ray reprojection error (the noise floor of these
+  rendered corners is not measured here; the synthetic-corner test in
+  tests/test_lf_calibration.py checks the 1.2x target with a known noise);
+* RLFF depth error on a held-out textured plane decoded with the metadata H and with the
+  calibration (target: at least 5x lower).
+
+Run: ``python benchmarks/bench_calibration.py [--session S.mcap] [--out DIR]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from acquisition.cli import main as cli_main  # noqa: E402
+from acquisition.config import load_config  # noqa: E402
+from acquisition.session import SessionRuntime, run_session  # noqa: E402
+from rlff import extract_rlff  # noqa: E402
+from rlff.calib.apply import apply_calibration  # noqa: E402
+from rlff.calib.lf_fit import distortion_effect_px, gauge_fixed_H  # noqa: E402
+from rlff.calib.result import CalibrationResult  # noqa: E402
+from rlff.geometry import Pose  # noqa: E402
+from rlff.lytro.calibration import CalibrationStore  # noqa: E402
+from rlff.lytro.decode import decode_lfr  # noqa: E402
+from sim.world.simworld import SimWorld  # noqa: E402
+
+CONFIG = ROOT / "configs" / "sim_calibration.yaml"
+
+
+def true_H(world: SimWorld) -> np.ndarray:
+    """The simulator's true H: the lenslet model's H through ``scene.true_optics``."""
+    to = world.settings.true_optics
+    h = world.lenslet.lightfield_H()
+    per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
+    out = h.copy()
+    out[2:4] = to.focal_scale * h[2:4]
+    out[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
+    if to.focus_distance_m:
+        out[2:4] -= h[0:2] * (world.D / to.focus_distance_m)
+    return out
+
+
+def plane_depth_error(world: SimWorld, cal: CalibrationResult, pose: Pose
+                      ) -> tuple[float, float, int]:
+    """Median |Pz - truth| (m) of RLFFs on the table plane, metadata H vs calibration."""
+    store = CalibrationStore(world.calibration_archive())
+    lf = decode_lfr(world.capture_lfr(pose, frame_index=999), store)
+    true_cam = world.settings.true_optics.camera_pose(pose)
+    truth = float(true_cam.translation_m[2])  # the table is z = 0, camera looks down
+    errs = []
+    for field in (lf, apply_calibration(lf, cal)):
+        r = extract_rlff(field)
+        r = r[r.lambertian]
+        errs.append(float(np.median(np.abs(r.pz1 - truth))))
+    return errs[0], errs[1], len(r)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--session", type=Path, help="an existing sim_calibration session")
+    ap.add_argument("--out", type=Path, help="folder for the session and calibration")
+    args = ap.parse_args()
+    out = args.out or Path(tempfile.mkdtemp(prefix="bench_cal_"))
+    out.mkdir(parents=True, exist_ok=True)
+    config = load_config(CONFIG)
+    print(f"load {os.getloadavg()[0]:.2f}")
+    session = args.session
+    if session is None:
+        t = time.perf_counter()
+        session = run_session(config, runtime=SessionRuntime(out_dir=out)).path
+        print(f"session: {time.perf_counter() - t:.1f} s ({len(config.poses())} captures)")
+    cal_path = out / "calibration.json"
+    t = time.perf_counter()
+    code = cli_main(["calibrate", str(session), "--out", str(cal_path)])
+    wall = time.perf_counter() - t
+    if code:
+        raise SystemExit(f"calibrate failed with exit code {code}")
+    cal = CalibrationResult.read(cal_path)
+    n = len(cal.per_capture)
+    print(f"calibrate: {wall:.1f} s for {n} captures ({wall / max(n, 1):.2f} s per capture; "
+          f"target: 20 full-size in 300 s = 15 s per capture; these are 1/3 linear size)")
+    world = SimWorld(config.scene)
+    jc, ic = (v // 2 for v in world.lenslet.lf_shape()[:2])
+    truth = gauge_fixed_H(true_H(world), (ic, jc))
+    for r in range(4):
+        print(f"H[{r},{r}] {cal.H[r, r]:.6g} vs true {truth[r, r]:.6g}: "
+              f"{100 * (cal.H[r, r] / truth[r, r] - 1):+.3f} % (target within 1 %)")
+    for row, name in ((2, "x"), (3, "y")):
+        pp = -cal.H[row, 4] / cal.H[row, row] + truth[row, 4] / truth[row, row]
+        print(f"principal point {name}: {pp:+.3f} px (target within 0.5 px)")
+    for row in (2, 3):
+        print(f"view-pixel coupling H[{row},{row - 2}] {cal.H[row, row - 2]:.4g} vs true "
+              f"{truth[row, row - 2]:.4g}")
+    effect = distortion_effect_px(cal.distortion, world.settings.true_optics.radial_k, truth,
+                                  world.lenslet.lf_shape()[2:])
+    print(f"distortion {np.round(cal.distortion, 4).tolist()} vs true "
+          f"{list(world.settings.true_optics.radial_k)}: effect differs by {effect:.3f} px "
+          f"over the view (target 0.2 px)")
+    nominal = config.arm.tool_offset.to_pose()
+    true_cif = nominal @ config.scene.true_optics.camera_offset.to_pose()
+    for label, x in (("nominal (config)", nominal), ("calibrated", cal.camera_in_flange)):
+        dt, dr = x.distance_to(true_cif)
+        print(f"camera-in-flange {label}: {1e3 * dt:.3f} mm, {np.degrees(dr):.3f} deg from "
+              f"truth (target 1 mm, 0.2 deg)")
+    print(f"RMS ray reprojection error {cal.rms_ray_error_mm:.4f} mm, {cal.rms_error_px:.3f} "
+          f"px; hand-eye RMS {cal.hand_eye_rms_mm:.4f} mm; corners {cal.corners_used}")
+    pose = Pose.look_at((0.25, 0.2, 0.33), (0.25, 0.2, 0.0), (1.0, 0.0, 0.0))
+    before, after, n_feat = plane_depth_error(world, cal, pose)
+    print(f"held-out plane, RLFF depth error (median |Pz - truth|, {n_feat} features): "
+          f"metadata H {1e3 * before:.2f} mm, calibration {1e3 * after:.2f} mm: "
+          f"{before / max(after, 1e-12):.1f}x lower (target >= 5x)")
+
+
+if __name__ == "__main__":
+    main()
