@@ -80,3 +80,20 @@ def test_extract_checks_h_and_corrects_a_flipped_view_grid(lf_npz: Path, tmp_pat
     assert abs(float(np.median(feats.pz1[~feats.refracted])) - 0.5) < 0.05
     assert main(["extract", str(lf_npz), "--out", str(out)]) == 0
     assert "H check" not in capsys.readouterr().err  # a right H: no warning
+
+
+def test_extract_with_a_camera_calibration_file(lf_npz: Path, tmp_path: Path) -> None:
+    from rlff.calib.result import CalibrationResult
+    from rlff.lightfield import LightField
+
+    lf = LightField.load_npz(lf_npz)
+    cal = CalibrationResult(H=lf.H, D_m=lf.D, distortion=np.zeros(2), camera_in_flange=None,
+                            rms_ray_error_mm=0.0, rms_error_px=0.0, corners_used=0)
+    path = cal.write(tmp_path / "cal.json")
+    out = tmp_path / "f.npz"
+    assert main(["extract", str(lf_npz), "--out", str(out), "--camera-calibration",
+                 str(path)]) == 0
+    assert len(RLFFSet.load_npz(out)) > 20
+    (tmp_path / "bad.json").write_text("{}")
+    assert main(["extract", str(lf_npz), "--out", str(out), "--camera-calibration",
+                 str(tmp_path / "bad.json")]) == 2

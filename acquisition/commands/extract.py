@@ -38,6 +38,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="fast: track from the central view (default); paper: SIFT in every "
                    "view as in Tsai et al. 2021 (much slower)")
     p.add_argument("--overlay", type=Path, help="overlay PNG (default <out>_overlay.png)")
+    p.add_argument("--camera-calibration", type=Path,
+                   help="calibration.json from `rlff-capture calibrate`: use its H and remove "
+                   "its distortion before extracting")
     p.add_argument("--h-check", choices=["correct", "warn", "off"], default="correct",
                    help="check H against the features (default: warn and, when the data "
                    "determine a correction, apply it and extract again)")
@@ -73,9 +76,13 @@ def load_lightfield(path: Path, calibration: Path | None):  # -> LightField
 def run(args: argparse.Namespace) -> int:
     """Run ``extract``; returns 0 (errors are raised, typed)."""
     from rlff.calib import apply_h_check, check_h
+    from rlff.calib.apply import apply_calibration
+    from rlff.calib.result import CalibrationResult
     from rlff.features import extract_rlff, render_overlay_png
 
     lf = load_lightfield(Path(args.input), args.calibration)
+    if getattr(args, "camera_calibration", None) is not None:
+        lf = apply_calibration(lf, CalibrationResult.read(args.camera_calibration))
     rlffs = extract_rlff(lf, mode=args.mode)
     mode = getattr(args, "h_check", "correct")
     if mode != "off":
