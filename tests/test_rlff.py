@@ -7,7 +7,6 @@ ground truth from ``SimWorld.ground_truth``) and cross-checks on the analytic ge
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import cv2
@@ -15,7 +14,9 @@ import numpy as np
 import pytest
 import rlff_synth as rs
 
+from rlff.calib import HCalibrationWarning
 from rlff.features import RLFFError, RLFFSet, extract_rlff, render_overlay_png
+from rlff.lfio import load_subaperture_folder
 from rlff.lightfield import LightField
 
 sim_world = pytest.importorskip("sim.world.simworld")
@@ -279,33 +280,14 @@ def test_random_noise_lf_is_rejected() -> None:
 
 
 # ---- real data: Lytro F01 flowers ---------------------------------------------------------------
-def _load_f01(folder: Path) -> LightField:
-    """The F01 views, view axes swapped, with a plausible H.
-
-    Measured: disparity grows along the file's RR index in the pixel *column* direction, so
-    RR is treated as the view column (loading RR as the view row gives reprojection errors of
-    0.14 px instead of 0.04 px and every feature looks astigmatic). H: the CalInfo scales
-    (0-based) without the view-pixel coupling terms, which the frames' re-centring
-    invalidated (with them the x and y depths disagree and nothing looks Lambertian).
-    """
-    data = np.zeros((10, 10, 256, 256, 3), np.float32)
-    for f in sorted(folder.glob("IMG_0001_*_*_*.png")):
-        rr, cc = (int(p) for p in f.stem.split("_")[-2:])
-        data[cc - 1, rr - 1] = cv2.imread(str(f))[..., ::-1] / 255.0
-    h1 = np.asarray(json.loads((folder / "CalInfo.json").read_text())["EstCamIntrinsicsH"])
-    shift = np.eye(5)
-    shift[:4, 4] = [1, 1, 62, 62]  # 1-based; crop of 379 -> 256 pixels, centred
-    h0 = h1 @ shift
-    h = np.diag(np.diag(h0))
-    h[:4, 4] = h0[:4, 4]
-    return LightField(data, h, 1.0)
-
-
 def test_real_f01_mostly_lambertian(real_data: Path) -> None:
     folder = real_data / "lytro_f01_flowers"
     if not folder.is_dir():
         pytest.skip(f"{folder} absent")
-    lf = _load_f01(folder)
+    # the plain user path: the loader checks the CalInfo H against the views and corrects the
+    # view-grid indexing (tests/test_h_check.py); no H built by hand here
+    with pytest.warns(HCalibrationWarning):
+        lf = load_subaperture_folder(folder, calinfo=folder / "CalInfo.json")
     r = extract_rlff(lf)
     assert len(r) > 100
     lamb_fraction = 1.0 - r.refracted.mean()
