@@ -146,3 +146,22 @@ def test_missing_files_exit_4(files: dict[str, Path], tmp_path: Path) -> None:
     assert main(["decode", str(tmp_path / "nope.LFR"), "--out", str(tmp_path)]) == 4
     assert main(["decode", str(files["lfr"]), "--calibration", str(tmp_path / "none.tar"),
                  "--out", str(tmp_path)]) == 4
+
+
+def test_decode_with_a_camera_calibration_file(files: dict[str, Path], tmp_path: Path) -> None:
+    from rlff.calib.result import CalibrationResult
+
+    plain = tmp_path / "plain"
+    assert main(["decode", str(files["lfr"]), "--calibration", str(files["cal"]),
+                 "--out", str(plain), "--no-h-check"]) == 0
+    lf = LightField.load_npz(plain / f"{files['lfr'].stem}.npz")
+    H = lf.H.copy()
+    H[2:4] *= 1.01  # a calibrated H differs from the metadata model's
+    cal = CalibrationResult(H=H, D_m=lf.D, distortion=np.array([0.05, 0.0]),
+                            camera_in_flange=None, rms_ray_error_mm=0.0, rms_error_px=0.0,
+                            corners_used=0).write(tmp_path / "cal.json")
+    out = tmp_path / "calibrated"
+    assert main(["decode", str(files["lfr"]), "--calibration", str(files["cal"]),
+                 "--out", str(out), "--camera-calibration", str(cal)]) == 0
+    back = LightField.load_npz(out / f"{files['lfr'].stem}.npz")
+    assert np.allclose(back.H, H) and not np.allclose(back.data, lf.data)

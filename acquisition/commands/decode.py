@@ -86,6 +86,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
                    help="re-decode captures whose .npz already exists")
     p.add_argument("--compress", action="store_true",
                    help="zip-compress the .npz (about 2x smaller, much slower)")
+    p.add_argument("--camera-calibration", type=Path,
+                   help="calibration.json from `rlff-capture calibrate`: write light fields "
+                   "with its H and its distortion removed")
     p.add_argument("--no-h-check", action="store_true",
                    help="do not check H against the first decoded light field's features")
     return p
@@ -103,14 +106,20 @@ def run(args: argparse.Namespace) -> int:
     with src.open("rb") as f:
         is_session = f.read(len(MCAP_MAGIC)) == MCAP_MAGIC
     h_check = not getattr(args, "no_h_check", False)
+    camcal = None
+    if getattr(args, "camera_calibration", None) is not None:
+        from rlff.calib.result import CalibrationResult
+
+        camcal = CalibrationResult.read(args.camera_calibration)
     if is_session:
         summary = decode_session(src, out_dir, args.calibration, views=args.views,
                                  eslf=args.eslf, overwrite=args.overwrite,
-                                 compress=args.compress, h_check=h_check)
+                                 compress=args.compress, h_check=h_check,
+                                 camera_calibration=camcal)
     else:
         summary = decode_file(src, out_dir, args.calibration, views=args.views, eslf=args.eslf,
                               overwrite=args.overwrite, compress=args.compress,
-                              h_check=h_check)
+                              h_check=h_check, camera_calibration=camcal)
     for text in summary.h_warnings:
         console.print(f"[bold yellow]warning (H check)[/]: {text}")
     console.print(f"decoded {len(summary.written)}, skipped {len(summary.skipped)} already "
@@ -131,9 +140,12 @@ def _store(source: bytes | Path, cache_dir: Path):  # -> CalibrationStore
 
 def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: bool = False,
                 eslf: bool = False, overwrite: bool = False,
-                compress: bool = False, h_check: bool = False) -> DecodeSummary:
+                compress: bool = False, h_check: bool = False,
+                camera_calibration=None) -> DecodeSummary:
     """Decode one LFR file with a caldata archive into ``out_dir`` (see module docstring).
-    ``h_check``: check H against the decoded light field (warnings in ``h_warnings``).
+    ``h_check``: check H against the decoded light field (warnings in ``h_warnings``);
+    ``camera_calibration`` (:class:`rlff.calib.result.CalibrationResult`): write the light
+    field with its H and its distortion removed.
 
     Raises DecodeCommandError without ``calibration``, and the decoder's typed errors."""
     if calibration is None:
@@ -145,7 +157,8 @@ def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: b
         summary.skipped.append(target)
         return summary
     store = _store(Path(calibration), out_dir)
-    lf = _decode_one(path.read_bytes(), store, target, views, eslf, compress, {})
+    lf = _decode_one(path.read_bytes(), store, target, views, eslf, compress, {},
+                     camera_calibration)
     summary.written.append(target)
     if h_check:
         summary.check_h_once(lf)
@@ -153,9 +166,11 @@ def decode_file(path: Path, out_dir: Path, calibration: Path | None, *, views: b
 
 
 def _decode_one(lfr_bytes: bytes, store, target: Path, views: bool, eslf: bool,
-                compress: bool, buffers: dict[tuple[int, ...], np.ndarray]):  # -> LightField
+                compress: bool, buffers: dict[tuple[int, ...], np.ndarray],
+                camera_calibration=None):  # -> LightField
     """Decode, save ``target`` atomically and the PNGs; reuses ``buffers`` by LF shape (the
-    returned light field's data is that buffer: valid until the next call)."""
+    returned light field's data is that buffer: valid until the next call). With
+    ``camera_calibration`` the light field is resampled to its H first."""
     from rlff.lytro.container import read_lfr
     from rlff.lytro.decode import decode_lfr, frame_info, output_shape
 
@@ -165,6 +180,10 @@ def _decode_one(lfr_bytes: bytes, store, target: Path, views: bool, eslf: bool,
     shape = output_shape(cal)
     lf = decode_lfr(f, cal, out=buffers.get(shape))
     buffers.clear()  # keep one buffer only (~0.7 GB at full size)
+    if camera_calibration is not None:
+        from rlff.calib.apply import apply_calibration
+
+        lf = apply_calibration(lf, camera_calibration)
     tmp = target.with_name(target.stem + ".partial.npz")
     lf.save_npz(tmp, compressed=compress)
     os.replace(tmp, target)
@@ -202,7 +221,8 @@ def write_pngs(lf, stem: Path, views: bool, eslf: bool) -> list[Path]:
 # ---- a session -------------------------------------------------------------------------------
 def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *,
                    views: bool = False, eslf: bool = False, overwrite: bool = False,
-                   compress: bool = False, h_check: bool = False) -> DecodeSummary:
+                   compress: bool = False, h_check: bool = False,
+                   camera_calibration=None) -> DecodeSummary:
     """Decode every good capture of a session MCAP (one ``.npz`` per capture, see module
     docstring), streaming the attachments once; ``h_check`` checks H against the first
     capture decoded with each H (warnings in ``h_warnings``). Raises MissingCalibration when
@@ -237,7 +257,8 @@ def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *
         for name, data in _captures(contents, pending):
             bar.update(task, name=Path(name).stem)
             target = pending.pop(name)  # a duplicated attachment is decoded once
-            lf = _decode_one(data, store, target, views, eslf, compress, buffers)
+            lf = _decode_one(data, store, target, views, eslf, compress, buffers,
+                             camera_calibration)
             summary.written.append(target)
             if h_check:
                 summary.check_h_once(lf)
