@@ -8,9 +8,9 @@ prints, against the issue's targets:
 * wall time of the calibration (decoding + corners + fit + hand-eye) per capture;
 * H's scale entries vs truth (%; target within 1 %), principal point (px; 0.5 px),
   distortion's effect over the view (px; 0.2 px), camera-in-flange (mm, deg; 1 mm, 0.2 deg)
-  next to the config's nominal one, the RMS ray reprojection error (the noise floor of these
-  rendered corners is not measured here; the synthetic-corner test in
-  tests/test_lf_calibration.py checks the 1.2x target with a known noise);
+  next to the config's nominal one, the RMS ray reprojection error against the noise floor
+  (the same corners through the simulator's true camera, distortion and board poses; target
+  within 1.2x);
 * RLFF depth error on a held-out textured plane decoded with the metadata H and with the
   calibration (target: at least 5x lower).
 
@@ -31,12 +31,17 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from acquisition.cli import main as cli_main  # noqa: E402
+from acquisition.commands.calibrate import calibrate_session  # noqa: E402
 from acquisition.config import load_config  # noqa: E402
 from acquisition.session import SessionRuntime, run_session  # noqa: E402
 from rlff import extract_rlff  # noqa: E402
 from rlff.calib.apply import apply_calibration  # noqa: E402
-from rlff.calib.lf_fit import distortion_effect_px, gauge_fixed_H  # noqa: E402
+from rlff.calib.lf_fit import (  # noqa: E402
+    distorted_rays,
+    distortion_effect_px,
+    gauge_fixed_H,
+    ray_residuals_m,
+)
 from rlff.calib.result import CalibrationResult  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
 from rlff.lytro.calibration import CalibrationStore  # noqa: E402
@@ -74,6 +79,21 @@ def plane_depth_error(world: SimWorld, cal: CalibrationResult, pose: Pose
     return errs[0], errs[1], len(r)
 
 
+def noise_floor_px(world: SimWorld, sc, H_true: np.ndarray) -> float:
+    """RMS (px) of the inlier corners' ray errors through the true camera and board poses."""
+    to = world.settings.true_optics
+    obs, board = sc.obs, world.board_pose()
+    pts = np.empty((len(obs.capture), 3))
+    for c, pose in enumerate(sc.measured_poses):
+        sel = obs.capture == c
+        pts[sel] = (to.camera_pose(pose).inverse() @ board).apply(
+            obs.board_points_m[obs.point[sel]])
+    res = ray_residuals_m(distorted_rays(H_true, np.asarray(to.radial_k), obs.ijkl, world.D),
+                          pts, world.D)
+    px = np.hypot(*res.T) / (pts[:, 2] * H_true[2, 2] / world.D)
+    return float(np.sqrt(np.mean(px[sc.fit.inliers] ** 2)))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--session", type=Path, help="an existing sim_calibration session")
@@ -88,13 +108,11 @@ def main() -> None:
         t = time.perf_counter()
         session = run_session(config, runtime=SessionRuntime(out_dir=out)).path
         print(f"session: {time.perf_counter() - t:.1f} s ({len(config.poses())} captures)")
-    cal_path = out / "calibration.json"
     t = time.perf_counter()
-    code = cli_main(["calibrate", str(session), "--out", str(cal_path)])
+    sc = calibrate_session(session)
     wall = time.perf_counter() - t
-    if code:
-        raise SystemExit(f"calibrate failed with exit code {code}")
-    cal = CalibrationResult.read(cal_path)
+    cal = sc.result
+    cal.write(out / "calibration.json")
     n = len(cal.per_capture)
     print(f"calibrate: {wall:.1f} s for {n} captures ({wall / max(n, 1):.2f} s per capture; "
           f"target: 20 full-size in 300 s = 15 s per capture; these are 1/3 linear size)")
@@ -123,6 +141,9 @@ def main() -> None:
               f"truth (target 1 mm, 0.2 deg)")
     print(f"RMS ray reprojection error {cal.rms_ray_error_mm:.4f} mm, {cal.rms_error_px:.3f} "
           f"px; hand-eye RMS {cal.hand_eye_rms_mm:.4f} mm; corners {cal.corners_used}")
+    floor = noise_floor_px(world, sc, true_H(world))
+    print(f"noise floor (true camera, same inlier corners) {floor:.3f} px: fit / floor = "
+          f"{cal.rms_error_px / floor:.2f} (target <= 1.2)")
     pose = Pose.look_at((0.25, 0.2, 0.33), (0.25, 0.2, 0.0), (1.0, 0.0, 0.0))
     before, after, n_feat = plane_depth_error(world, cal, pose)
     print(f"held-out plane, RLFF depth error (median |Pz - truth|, {n_feat} features): "

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import datetime as dt
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -29,6 +30,7 @@ from rlff.calib.hand_eye import hand_eye
 from rlff.calib.lf_fit import (
     CalibrationFitError,
     CornerObservations,
+    IntrinsicFit,
     fit_intrinsics,
     gauge_fixed_H,
     init_board_poses,
@@ -74,11 +76,43 @@ def _board(contents) -> CalibrationBoard:
     return CalibrationBoard.model_validate(traj.get("board", {}))
 
 
+@dataclass
+class SessionCalibration:
+    """What :func:`calibrate_session` found: the result, the fit, the corners, the names of
+    the captures used and their recorded (TCP) poses."""
+
+    result: CalibrationResult
+    fit: IntrinsicFit
+    obs: CornerObservations
+    captures: list[str]
+    measured_poses: list[Pose | None]
+
+
 def run(args: argparse.Namespace) -> int:
     """Run ``calibrate``; returns 0 (errors are raised, typed)."""
     path = Path(args.session)
     if not path.is_file():
         raise FileNotFoundError(f"session not found: {path}")
+    cal = calibrate_session(path, args.min_captures)
+    result, fit, obs = cal.result, cal.fit, cal.obs
+    he_rms = result.hand_eye_rms_mm
+    out = Path(args.out) if args.out else path.with_name(f"{path.stem}_calibration.json")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    result.write(out)
+    png = _residual_png(fit, obs, out.with_name(f"{out.stem}_residuals.png"))
+    console.print(f"calibrated from {len(cal.captures)} captures, {result.corners_used} "
+                  f"corners: RMS ray error {result.rms_ray_error_mm:.4f} mm "
+                  f"({result.rms_error_px:.3f} px)"
+                  + (f", hand-eye RMS {he_rms:.4f} mm" if he_rms is not None else "")
+                  + f" -> [bold]{out}[/], {png}")
+    return 0
+
+
+def calibrate_session(path: Path, min_captures: int = 6) -> SessionCalibration:
+    """Decode, find corners, fit intrinsics and hand-eye for the session at ``path``.
+
+    Blocks (decoding dominates: seconds per capture). Raises CalibrateError /
+    CalibrationFitError (bad input, see the module docstring) and SessionFileError."""
     contents = read_session(path)
     board = _board(contents)
     spec = board.spec()
@@ -88,6 +122,7 @@ def run(args: argparse.Namespace) -> int:
     store = CalibrationStore(contents.attachment(CALIBRATION_ATTACHMENT))
     events = {c.attachment: c for c in contents.good_captures if c.attachment}
     cap, ijkl, pts, flange, names, skipped = [], [], [], [], [], []
+    measured: list[Pose | None] = []
     lf = camera = None
     for name, data in contents.iter_attachments("captures/"):
         record = events.get(name)
@@ -104,6 +139,8 @@ def run(args: argparse.Namespace) -> int:
             console.print(f"{Path(name).stem}: board not found, skipped")
             continue
         fp = record.event.get("flange_pose")
+        mp = record.event.get("measured_pose")
+        measured.append(Pose.from_dict(mp) if mp else None)
         cap.append(np.full(len(ids), len(names)))
         ijkl.append(q)
         pts.append(ids)
@@ -117,9 +154,9 @@ def run(args: argparse.Namespace) -> int:
         raise CalibrateError(f"no board found in any of {len(skipped)} captures: check "
                              f"trajectory.board (dictionary {spec.dictionary}, squares "
                              f"{spec.squares}) against the printed board")
-    if len(names) < args.min_captures:
+    if len(names) < min_captures:
         raise CalibrateError(f"only {len(names)} capture(s) show the board; need at least "
-                             f"{args.min_captures} (skipped: {len(skipped)})")
+                             f"{min_captures} (skipped: {len(skipped)})")
     obs = CornerObservations(np.concatenate(cap), np.concatenate(ijkl), np.concatenate(pts),
                              spec.corners_m())
     jc, ic = lf.center
@@ -141,15 +178,7 @@ def run(args: argparse.Namespace) -> int:
                "marker_m": spec.marker_m, "dictionary": spec.dictionary},
         session=str(path), created_utc=dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         hand_eye_rms_mm=he_rms)
-    out = Path(args.out) if args.out else path.with_name(f"{path.stem}_calibration.json")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    result.write(out)
-    png = _residual_png(fit, obs, out.with_name(f"{out.stem}_residuals.png"))
-    console.print(f"calibrated from {len(names)} captures, {result.corners_used} corners: RMS "
-                  f"ray error {result.rms_ray_error_mm:.4f} mm ({result.rms_error_px:.3f} px)"
-                  + (f", hand-eye RMS {he_rms:.4f} mm" if he_rms is not None else "")
-                  + f" -> [bold]{out}[/], {png}")
-    return 0
+    return SessionCalibration(result, fit, obs, names, measured)
 
 
 def _check_tilts(obs: CornerObservations, lf, centre_ij: tuple[float, float]) -> None:
