@@ -2,7 +2,8 @@
 # tilts (trajectory.type: calibration). The simulated camera's true optics depart from the
 # metadata model (focus not at infinity, principal-point offset, radial distortion) and its
 # true camera-in-flange is off the config's nominal one by a few mm and a degree -- what a
-# board calibration has to find (`rlff-capture calibrate`, not finished yet: see README).
+# board calibration has to find: `rlff-capture calibrate SESSION.mcap` (figures reached:
+# benchmarks/bench_calibration.py).
 session:
   name: sim_calibration
   output_dir: sessions
