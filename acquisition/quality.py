@@ -85,7 +85,8 @@ class Verdict:
                 f"({100 * a.refracted_fraction if a.n_rlff else 0:.0f}% refracted){err}, "
                 f"lag {self.lag_s:.1f} s, queue {self.queue_length}"
                 + ("" if self.passed else f" - {self.reason}")
-                + (" - H does not fit the data (see /quality/status h_check_message)"
+                + (" - H check: features inconsistent with H or mostly refracted (see "
+                   "/quality/status h_check_message)"
                    if a.h_check in ("inconsistent", "corrected") else ""))
 
 
