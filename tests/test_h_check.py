@@ -165,3 +165,19 @@ def test_per_capture_analysis_reports_the_h_check() -> None:
                          AnalysisSettings(("rlff-mono",)))
     assert result.n_rlff >= 30 and result.h_check == "ok"  # decoder's H = simulator's
     assert result.h_check_message == ""
+
+
+def test_quality_status_carries_the_h_check() -> None:
+    from acquisition.quality import Verdict
+    from acquisition.quality_worker import CaptureAnalysis
+    from rlff.geometry import Pose
+
+    a = CaptureAnalysis(0, 1, "planned", n_rlff=40, n_refracted=38, h_check="inconsistent",
+                        h_check_message="H does not fit this light field: ...")
+    v = Verdict(a, Pose.identity(), True, "")
+    assert v.status()["h_check"] == "inconsistent"
+    assert v.status()["h_check_message"].startswith("H does not fit")
+    assert "H check" in v.note()
+    ok = Verdict(CaptureAnalysis(0, 1, "planned", n_rlff=40, h_check="ok"), Pose.identity(),
+                 True, "")
+    assert "H check" not in ok.note()
