@@ -63,6 +63,8 @@ def test_f01_without_correction_warns_and_stays_astigmatic(real_data: Path) -> N
     assert 1.0 - r.refracted.mean() < 0.1
     check = check_h(lf, r)  # from the features already extracted: no second extraction
     assert check.given is not None and check.given.systematic_xy
+    assert check.median_reprojection_px < 0.1  # the slopes are consistent across views
+    assert "consistent across views" in check.message()
     assert check.verdict == "corrected" and check.correction == "flip_i+flip_j"
     with pytest.raises(ValueError, match="h_check"):
         load_subaperture_folder(folder, h_check="maybe")

@@ -63,7 +63,9 @@ class HCheck:
     (``H @ index_map`` fits) or "inconclusive" (too few features). ``index_map`` (5x5) maps
     the light field's indices to those H was made for (identity unless corrected);
     ``correction`` names it ("identity", "flip_i+flip_j", "coupling", ...). ``candidates``:
-    the score of every correction tried; ``coupling``: the coupling fit, if one was accepted.
+    the score of every correction tried; ``coupling``: the coupling fit, if one was accepted;
+    ``median_reprojection_px``: how consistently the features' rays follow one slope across
+    the views (median RMS over views of the observation-to-model distance, px).
     """
 
     verdict: str
@@ -73,6 +75,7 @@ class HCheck:
     index_map: np.ndarray = field(default_factory=lambda: np.eye(5))
     candidates: dict[str, HConsistency] = field(default_factory=dict)
     coupling: CouplingFit | None = None
+    median_reprojection_px: float = float("nan")
 
     @property
     def fits(self) -> bool:
@@ -89,7 +92,8 @@ class HCheck:
                 f"front of the camera; median depth from x slopes "
                 f"{g.median_pz_x_m:.3g}, from y slopes {g.median_pz_y_m:.3g} (units of H); "
                 f"x/y slope disagreement {g.xy_disagreement:+.3f} +- "
-                f"{g.xy_disagreement_se:.3f}.")
+                f"{g.xy_disagreement_se:.3f}; slopes consistent across views to "
+                f"{self.median_reprojection_px:.3f} px (median).")
         if self.verdict == "corrected" and self.corrected is not None:
             c = self.corrected
             if self.coupling is None:
@@ -109,6 +113,7 @@ class HCheck:
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly summary (for metadata and reports)."""
         return {"verdict": self.verdict, "correction": self.correction,
+                "median_reprojection_px": self.median_reprojection_px,
                 "index_map": np.asarray(self.index_map).tolist(),
                 "given": asdict(self.given) if self.given else None,
                 "corrected": asdict(self.corrected) if self.corrected else None,
@@ -148,11 +153,12 @@ def check_h(lf: LightField, features: RLFFSet | None = None,
     A = finite_rows(flows_from_features(features, lf.H, lf.D))
     if len(A) < MIN_FEATURES:
         return HCheck("inconclusive", None)
+    reproj = float(np.median(features.reprojection_error))
     given = h_consistency(A, lf.H, lf.D)
     if _fits(given):
-        return HCheck("ok", given)
+        return HCheck("ok", given, median_reprojection_px=reproj)
     if not allow_correction:
-        return HCheck("inconsistent", given)
+        return HCheck("inconsistent", given, median_reprojection_px=reproj)
     sym = view_grid_symmetries(lf.n_view_rows, lf.n_view_cols)
     table = {name: h_consistency(A, lf.H @ m, lf.D) for name, m in sym.items()}
     ranked = sorted(table, key=lambda k: -table[k].plausible_fraction)
@@ -160,7 +166,8 @@ def check_h(lf: LightField, features: RLFFSet | None = None,
     runner_up = table[ranked[1]].plausible_fraction if len(ranked) > 1 else 0.0
     if (best != "identity" and _accept(table[best], given)
             and table[best].plausible_fraction >= runner_up + ACCEPT_MIN_MARGIN):
-        return HCheck("corrected", given, table[best], best, sym[best], table)
+        return HCheck("corrected", given, table[best], best, sym[best], table,
+                      median_reprojection_px=reproj)
     if isotropic_flow_fraction(A) >= ACCEPT_MIN_FRACTION:
         jc, ic = lf.center
         fit = fit_coupling(A, lf.H, lf.D, (ic, jc))
@@ -168,8 +175,8 @@ def check_h(lf: LightField, features: RLFFSet | None = None,
             table["coupling"] = fit.consistency
             if fit.determined and _accept(fit.consistency, given):
                 return HCheck("corrected", given, fit.consistency, "coupling",
-                              coupling_index_map(fit.C, (ic, jc)), table, fit)
-    return HCheck("inconsistent", given, candidates=table)
+                              coupling_index_map(fit.C, (ic, jc)), table, fit, reproj)
+    return HCheck("inconsistent", given, candidates=table, median_reprojection_px=reproj)
 
 
 def warn_h_check(check: HCheck, stacklevel: int = 2) -> None:
