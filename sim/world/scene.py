@@ -20,8 +20,10 @@ import numpy as np
 from pydantic import Field, model_validator
 
 from drivers.settings import PoseSpec, StrictModel
+from sim.world.board import BoardSettings
 from sim.world.lenslet import LensletSettings
 from sim.world.textures import TextureSettings
+from sim.world.true_optics import TrueOpticsSettings
 
 Vec3 = tuple[float, float, float]
 T_EPS = 1e-9  # smallest accepted ray parameter, m
@@ -249,14 +251,20 @@ class SceneSettings(StrictModel):
         default_factory=lambda: PoseSpec(xyz_m=(0.4, 0.0, 0.6), rotvec_rad=(math.pi, 0.0, 0.0)),
         description="a camera pose (base frame) that sees the scene; for demos and tests")
     max_bounces: int = Field(8, ge=1, le=64, description="surface interactions per ray")
+    boards: list[BoardSettings] = Field(
+        default_factory=list, description="ChArUco calibration boards (sim/world/board.py)")
+    true_optics: TrueOpticsSettings | None = Field(
+        None, description="how the camera's real optics depart from the metadata model and "
+        "the nominal camera-in-flange (sim/world/true_optics.py); None: they do not")
     lenslet: LensletSettings | None = Field(
         None, description="lenslet sensor model of LFR captures; None: its defaults with "
         "D_m = camera.plane_separation_m")
 
     @model_validator(mode="after")
     def _something(self) -> SceneSettings:
-        if not self.planes and not self.lambertian_objects:
-            raise ValueError("scene has no textured surface: add a plane or lambertian object")
+        if not self.planes and not self.lambertian_objects and not self.boards:
+            raise ValueError("scene has no textured surface: add a plane, a lambertian object "
+                             "or a board")
         for c in self.background_rgb:
             if not 0.0 <= c <= 1.0:
                 raise ValueError(f"background_rgb {self.background_rgb} must lie in [0, 1]")
