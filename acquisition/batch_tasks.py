@@ -1,0 +1,383 @@
+"""The two kinds of ``check`` task: one capture (decode + RLFF + SfM features, through
+:func:`rlff.analysis.analyse_lfr`) and one SfM run (a session and a method: SfM + metrics).
+Plain functions of plain data, so the same code runs in-process (``--workers 0``) and on Dask
+workers.
+
+A capture task decodes into one light-field buffer per worker process (so a worker holds one
+full-size light field at a time) and returns only what SfM and the report need
+(:class:`CaptureResult`: the RLFFs, the SfM features per method, the views the SfM cameras
+look through as 8-bit images); it never raises for a bad capture (the reason is in
+``error``). With a cache (:mod:`acquisition.results_cache`) a capture whose LFR, calibration
+and feature settings were analysed before is read back instead of decoded, and an SfM run
+whose captures, poses, method and options were seen before is read back instead of re-run.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import hashlib
+import json
+import math
+import shutil
+import time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from acquisition.dataset_report import MethodOutcome
+from acquisition.results_cache import ResultsCache, canonical_json, entry_key
+from rlff import session_format as sf
+from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.features import RLFFSet
+from rlff.geometry import Pose
+from rlff.lytro.calibration import CalibrationStore
+from rlff.metrics import (
+    DegenerateAlignmentError,
+    align_trajectory,
+    running_trajectory_error,
+    scene_metrics,
+)
+from rlff.sfm import FrameFeatures, PinholeView, SfmOptions, ViewFeatures, reconstruct
+from rlff.sfm.export import export_colmap, to_uint8_rgb
+
+TASK_VERSION = 1  #: bump when what a task computes changes (invalidates cached entries)
+
+
+@dataclass(frozen=True)
+class CaptureJob:
+    """One capture to analyse: where its LFR and calibration are in the session file, and
+    the feature settings (``methods``, ``rlff_mode``, ``refracted``)."""
+
+    session: str
+    path: str
+    label: str
+    attachment: str
+    lfr_offset: int
+    lfr_sha256: str
+    calibration_offset: int
+    calibration_sha256: str
+    methods: tuple[str, ...]
+    rlff_mode: str = "fast"
+    refracted: str = "ends"
+
+    def cache_fields(self) -> dict[str, Any]:
+        """The capture entry's key. The methods are not in it: an entry holds the features
+        of every method computed so far and serves any subset of them."""
+        return {"kind": "capture", "version": TASK_VERSION, "lfr_sha256": self.lfr_sha256,
+                "calibration_sha256": self.calibration_sha256, "rlff_mode": self.rlff_mode,
+                "refracted": self.refracted}
+
+    @property
+    def key(self) -> str:
+        return entry_key(self.cache_fields())
+
+
+@dataclass
+class CaptureResult:
+    """Everything later steps need from one capture (no light field)."""
+
+    session: str
+    label: str
+    key: str
+    error: str = ""  #: the capture could not be analysed (left out of SfM)
+    warning: str = ""  #: e.g. RLFF extraction failed (the capture has no RLFFs)
+    cached: bool = False
+    worker_s: float = 0.0
+    refracted_fraction: float = math.nan
+    rlff: RLFFSet = field(default_factory=RLFFSet.empty)
+    features: dict[str, FrameFeatures] = field(default_factory=dict)
+    views: dict[tuple[int, int], np.ndarray] = field(default_factory=dict)  #: (j, i) -> RGB
+
+
+# ---- (de)serialisation for the cache ---------------------------------------------------------
+_VIEW_FIELDS = ("keypoints_px", "descriptors", "ends", "source_index")
+
+
+def _camera_meta(c: PinholeView, arrays: dict[str, np.ndarray], prefix: str) -> list[Any]:
+    arrays[f"{prefix}.K"], arrays[f"{prefix}.centre_m"] = c.K, c.centre_m
+    return [c.width_px, c.height_px, list(c.view_ji)]
+
+
+def _camera(meta: list[Any], arrays: dict[str, np.ndarray], prefix: str) -> PinholeView:
+    w, h, ji = meta
+    return PinholeView(arrays[f"{prefix}.K"], arrays[f"{prefix}.centre_m"], int(w), int(h),
+                       (int(ji[0]), int(ji[1])))
+
+
+def result_to_arrays(r: CaptureResult) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """A capture result as named arrays + JSON metadata (the ``.npz`` entry's content)."""
+    arrays: dict[str, np.ndarray] = {f"rlff.{f.name}": np.asarray(getattr(r.rlff, f.name))
+                                     for f in dataclasses.fields(RLFFSet)}
+    methods: dict[str, Any] = {}
+    for m, ff in r.features.items():
+        for n, v in enumerate(ff.views):
+            for name in _VIEW_FIELDS:
+                arrays[f"ff.{m}.v{n}.{name}"] = getattr(v, name)
+        methods[m] = {"cameras": [_camera_meta(c, arrays, f"ff.{m}.c{n}")
+                                  for n, c in enumerate(ff.cameras)],
+                      "central": _camera_meta(ff.central, arrays, f"ff.{m}.central"),
+                      "n_views": len(ff.views)}
+    for (j, i), img in r.views.items():
+        arrays[f"view.{j}.{i}"] = img
+    meta = {"warning": r.warning, "methods": methods, "worker_s": r.worker_s,
+            "refracted_fraction": r.refracted_fraction}
+    return arrays, meta
+
+
+def result_from_arrays(job: CaptureJob, arrays: dict[str, np.ndarray],
+                       meta: dict[str, Any]) -> CaptureResult:
+    """Inverse of :func:`result_to_arrays` (``cached`` set)."""
+    r = CaptureResult(job.session, job.label, job.key, warning=meta["warning"], cached=True,
+                      worker_s=float(meta["worker_s"]),
+                      refracted_fraction=float(meta["refracted_fraction"]))
+    r.rlff = RLFFSet(**{f.name: arrays[f"rlff.{f.name}"] for f in dataclasses.fields(RLFFSet)})
+    for m, d in meta["methods"].items():
+        views = tuple(ViewFeatures(*(arrays[f"ff.{m}.v{n}.{name}"] for name in _VIEW_FIELDS))
+                      for n in range(d["n_views"]))
+        cams = tuple(_camera(c, arrays, f"ff.{m}.c{n}") for n, c in enumerate(d["cameras"]))
+        r.features[m] = FrameFeatures(m, views, cams, _camera(d["central"], arrays,
+                                                              f"ff.{m}.central"))
+    for k, v in arrays.items():
+        if k.startswith("view."):
+            _, j, i = k.split(".")
+            r.views[(int(j), int(i))] = v
+    return r
+
+
+# ---- worker state: calibration archives (two kept) and one light-field buffer ----------------
+_STORES: OrderedDict[str, CalibrationStore] = OrderedDict()
+_BUFFER: list[np.ndarray] = []
+
+
+def decode_buffer(shape: tuple[int, ...]) -> np.ndarray:
+    """The worker's one float32 light-field buffer, (re)allocated when the shape changes."""
+    if not _BUFFER or _BUFFER[0].shape != shape:
+        _BUFFER[:] = [np.empty(shape, np.float32)]
+    return _BUFFER[0]
+
+
+def read_attachment(path: str, name: str, offset: int) -> bytes:
+    """One attachment of a session file, read at its (planned) offset without reading the
+    session's messages. Raises SessionFileError when the index does not match."""
+    if offset < 0:
+        raise sf.SessionFileError(f"{path}: no attachment named {name!r}")
+    index = sf.SessionContents(Path(path), {}, [], [], 0, attachment_offsets={name: offset})
+    return index.attachment(name)
+
+
+def calibration_store(job: CaptureJob) -> CalibrationStore:
+    """The session's calibration archive, parsed once per worker (two kept, least recent
+    dropped). Raises ValueError when the archive's SHA-256 is not the planned one."""
+    sha256 = job.calibration_sha256
+    if sha256 in _STORES:
+        _STORES.move_to_end(sha256)
+        return _STORES[sha256]
+    data = read_attachment(job.path, sf.CALIBRATION_ATTACHMENT, job.calibration_offset)
+    if hashlib.sha256(data).hexdigest() != sha256:
+        raise ValueError(f"{sf.CALIBRATION_ATTACHMENT} changed since the check was planned")
+    _STORES[sha256] = CalibrationStore(data)
+    while len(_STORES) > 2:
+        _STORES.popitem(last=False)
+    return _STORES[sha256]
+
+
+def read_lfr(job: CaptureJob) -> bytes:
+    """The capture's LFR bytes, checked against the SHA-256 recorded at capture time."""
+    data = read_attachment(job.path, job.attachment, job.lfr_offset)
+    if hashlib.sha256(data).hexdigest() != job.lfr_sha256:
+        raise ValueError(f"{job.attachment}: LFR SHA-256 differs from the one recorded")
+    return data
+
+
+def analyse(job: CaptureJob, methods: tuple[str, ...]) -> CaptureResult:
+    """Decode and extract (blocks ~0.1-3 s); errors are returned in ``error``."""
+    out = CaptureResult(job.session, job.label, job.key)
+    try:
+        lfr = read_lfr(job)
+        store = calibration_store(job)
+    except (ValueError, KeyError, OSError) as e:  # SessionFileError, damaged archive
+        out.error = f"cannot read: {type(e).__name__}: {e}"
+        return out
+    a = analyse_lfr(lfr, store, AnalysisSettings(methods, job.rlff_mode, job.refracted),
+                    verify=True, buffer=decode_buffer)
+    if not a.features:
+        out.error = a.error or "no features"
+        return out
+    out.warning, out.rlff, out.features = a.error, a.rlff, a.features
+    out.refracted_fraction = a.refracted_fraction
+    lf_data = _BUFFER[0]  # analyse_lfr decoded into it: data[j, i] is view (j, i)
+    for ff in a.features.values():
+        for cam in ff.cameras:
+            if cam.view_ji not in out.views:
+                out.views[cam.view_ji] = to_uint8_rgb(lf_data[cam.view_ji])
+    return out
+
+
+def capture_task(job: CaptureJob, cache_root: str | None = None,
+                 read_cache: bool = True) -> CaptureResult:
+    """Analyse one capture, or read it back from the cache (blocks ~0.1-3 s when decoding).
+
+    Never raises for a bad capture or file: the reason is returned in ``error``; a cache that
+    cannot be written costs the reuse (noted in ``warning``), not the result.
+    """
+    t0 = time.perf_counter()
+    cache = ResultsCache(cache_root) if cache_root else None
+    hit = cache.load_arrays("captures", job.cache_fields()) if cache is not None else None
+    have = tuple(hit[1]["methods"]) if hit is not None else ()
+    if hit is not None and read_cache and set(job.methods) <= set(have):
+        return result_from_arrays(job, *hit)
+    methods = tuple(dict.fromkeys(job.methods + have))  # keep what the entry had
+    try:
+        out = analyse(job, methods)
+    except Exception as e:  # noqa: BLE001 -- one capture's failure is reported, not raised
+        out = CaptureResult(job.session, job.label, job.key, error=f"{type(e).__name__}: {e}")
+    out.worker_s = time.perf_counter() - t0
+    if cache is not None and not out.error:
+        try:
+            cache.store_arrays("captures", job.cache_fields(), *result_to_arrays(out))
+        except OSError as e:
+            out.warning = "; ".join(filter(None, [out.warning, f"not cached: {e}"]))
+    if not out.error:  # only the methods asked for travel on
+        out.features = {m: out.features[m] for m in job.methods}
+    return out
+
+
+# ---- SfM runs ----------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SfmJob:
+    """One method on one session's analysed captures."""
+
+    session: str
+    method: str
+    refracted: str
+    options: dict[str, Any]  #: ``SfmOptions`` fields (``matching`` as a dict)
+    export_dir: str  #: where the COLMAP project goes ("" = no export)
+
+    def sfm_options(self) -> SfmOptions:
+        from rlff.sfm import MatchingOptions
+
+        d = dict(self.options)
+        d["matching"] = MatchingOptions(**d["matching"])
+        return SfmOptions(**d)
+
+
+@dataclass
+class SfmTaskResult:
+    """Outcome of :func:`sfm_task`; ``error`` when the method could not run at all."""
+
+    session: str
+    method: str
+    outcome: MethodOutcome | None
+    error: str = ""
+    cached: bool = False
+    worker_s: float = 0.0
+    capture_errors: dict[str, str] = field(default_factory=dict)  #: label -> reason
+    capture_warnings: dict[str, str] = field(default_factory=dict)
+    labels: list[str] = field(default_factory=list)  #: captures used, in order
+    refracted_fraction: list[float] = field(default_factory=list)
+    captures_cached: int = 0  #: of the session's captures, read back from the cache
+    captures_worker_s: float = 0.0  #: their task time (decode + features, or cache read)
+
+
+def options_dict(options: SfmOptions) -> dict[str, Any]:
+    """``SfmOptions`` as plain JSON-able data (nested dataclasses as dicts)."""
+    return dataclasses.asdict(options)
+
+
+def aligned_positions(traj: list[Pose | None], arm: list[Pose]) -> list[list[float] | None]:
+    """Estimated centres Sim3-aligned to the arm (all None when the alignment is degenerate)."""
+    idx = [i for i, p in enumerate(traj) if p is not None]
+    try:
+        sim = align_trajectory([traj[i] for i in idx], [arm[i] for i in idx])  # type: ignore
+    except DegenerateAlignmentError:
+        return [None] * len(traj)
+    return [None if p is None else sim.apply_pose(p).translation_m.tolist() for p in traj]
+
+
+def run_sfm(job: SfmJob, used: list[CaptureResult], arm: list[Pose],
+            export_to: Path | None) -> MethodOutcome:
+    """SfM + metrics of one method (blocks: seconds); raises SfmError / SfmFeatureError."""
+    frames = [c.features[job.method] for c in used]
+    res = reconstruct(frames, job.sfm_options())
+    m = scene_metrics(res)
+    traj = res.trajectory()
+    err = running_trajectory_error(traj, arm)
+    pos = aligned_positions(traj, arm)
+    perr = [math.nan if p is None else 1000 * float(np.linalg.norm(np.subtract(
+        p, a.translation_m))) for p, a in zip(pos, arm, strict=True)]
+    out = MethodOutcome(
+        job.method, m.converged, len(frames), sum(p is not None for p in traj),
+        m.features_per_image, m.putative_per_image, m.inliers_per_image,
+        m.putative_match_ratio, m.precision, m.matching_score, m.n_points3d, m.track_length,
+        err[0] if err else math.nan, err[1] if err else math.nan,
+        [p is not None for p in traj], pos, perr)
+    if export_to is not None and res.reconstructions:
+        views = {iid: c.views[cam.view_ji] for f, c in zip(res.frames, used, strict=True)
+                 for iid, cam in zip(f.image_ids, f.features.cameras, strict=True)
+                 if cam.view_ji in c.views}
+        export_colmap(res.reconstructions[0], res.frames, [c.label for c in used], export_to,
+                      views)
+    return out
+
+
+def _outcome_to_json(o: MethodOutcome) -> str:
+    return json.dumps(dataclasses.asdict(o), allow_nan=True)
+
+
+def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[str, Any]],
+             cache_root: str | None = None, read_cache: bool = True) -> SfmTaskResult:
+    """SfM + metrics of one method on one session's captures (``arm_poses`` one per capture,
+    ``Pose.to_dict`` form), or read back from the cache. Captures with an ``error`` are left
+    out. Never raises for bad data: the reason is returned in ``error``."""
+    t0 = time.perf_counter()
+    out = SfmTaskResult(job.session, job.method, None)
+    used, arm = [], []
+    out.captures_cached = sum(c.cached for c in captures)
+    out.captures_worker_s = sum(c.worker_s for c in captures)
+    for c, p in zip(captures, arm_poses, strict=True):
+        if c.error:
+            out.capture_errors[c.label] = c.error
+            continue
+        if c.warning:
+            out.capture_warnings[c.label] = c.warning
+        used.append(c)
+        arm.append(Pose.from_dict(p))
+    out.labels = [c.label for c in used]
+    out.refracted_fraction = [c.refracted_fraction for c in used]
+    fields = {"kind": "sfm", "version": TASK_VERSION, "captures": [c.key for c in used],
+              "arm_poses": [canonical_json(p) for c, p in zip(captures, arm_poses,
+                                                              strict=True) if not c.error],
+              "method": job.method, "refracted": job.refracted, "options": job.options}
+    export_to = Path(job.export_dir) if job.export_dir else None
+    cache = ResultsCache(cache_root) if cache_root else None
+    hit = cache.load_dir("sessions", fields) if cache is not None and read_cache else None
+    if hit is not None:
+        doc = json.loads((hit / "outcome.json").read_text())
+        out.outcome, out.cached = MethodOutcome(**doc), True
+        if export_to is not None and (hit / "colmap").is_dir():
+            shutil.rmtree(export_to, ignore_errors=True)
+            shutil.copytree(hit / "colmap", export_to)
+        out.worker_s = time.perf_counter() - t0
+        return out
+    try:
+        out.outcome = run_sfm(job, used, arm, export_to)
+    except Exception as e:  # noqa: BLE001 -- SfmError, SfmFeatureError, pycolmap errors
+        out.error = f"{type(e).__name__}: {e}"
+        out.worker_s = time.perf_counter() - t0
+        return out
+    if cache is not None:
+        outcome = out.outcome
+
+        def fill(d: Path) -> None:
+            (d / "outcome.json").write_text(_outcome_to_json(outcome))
+            if export_to is not None and export_to.is_dir():
+                shutil.copytree(export_to, d / "colmap")
+
+        with contextlib.suppress(OSError):  # a full cache disk costs the reuse, not the result
+            cache.store_dir("sessions", fields, fill)
+    out.worker_s = time.perf_counter() - t0
+    return out
