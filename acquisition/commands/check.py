@@ -54,7 +54,8 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--cluster-account", help="account / project to charge")
     g.add_argument("--cluster-walltime", default="01:00:00", help="job time limit")
     g.add_argument("--cluster-extra", action="append", default=[], metavar="DIRECTIVE",
-                   help="extra #SBATCH / #PBS directive (repeatable), e.g. --gres=tmp:10G")
+                   help="extra #SBATCH / #PBS directive (repeatable), as "
+                   "--cluster-extra=--gres=tmp:10G")
     c = p.add_argument_group("results cache")
     c.add_argument("--cache-dir", type=Path, help="content-addressed results store (default: "
                    "$RLFF_CACHE_DIR or ~/.cache/rlff-capture/check)")
