@@ -65,7 +65,7 @@ class Cluster:
     cluster: Any = None
 
     def n_workers(self) -> int:
-        return len(self.client.scheduler_info(n_workers=-1).get("workers", {}))
+        return len(self.client.nthreads())
 
     def close(self) -> None:
         """Disconnect; stops the cluster only if this program started it."""
@@ -104,8 +104,9 @@ def connect(address: str, timeout_s: float = 30.0) -> Cluster:
         client = Client(address, timeout=f"{timeout_s}s")
     except (OSError, TimeoutError, ValueError) as e:
         raise ClusterError(f"cannot reach the Dask scheduler at {address}: {e}") from None
-    link = client.dashboard_link if "dashboard" in client.scheduler_info(
-        n_workers=0).get("services", {}) else None
+    # served by the scheduler (if bokeh is installed there)
+    link = client.dashboard_link if "dashboard" in client.scheduler_info().get(
+        "services", {}) else None
     return Cluster(client, f"scheduler {address}", link)
 
 

@@ -135,15 +135,20 @@ def main() -> None:
 
     from acquisition.report import check_session
 
+    loads = []
     t0 = time.perf_counter()
     for p in plans:
         check_session(p.path, METHODS)
     t_today = time.perf_counter() - t0
+    loads.append(f"A {os.getloadavg()[0]:.1f}")
     t0 = time.perf_counter()
     serial = run_serial(plans, settings, None, True, None)
     t_serial = time.perf_counter() - t0
+    loads.append(f"S {os.getloadavg()[0]:.1f}")
     w1, t_w1, up1 = timed_dask(1, plans, settings, tmp / "cache1")
+    loads.append(f"W1 {os.getloadavg()[0]:.1f}")
     w2, t_w2, up2 = timed_dask(2, plans, settings, tmp / "cache2")
+    loads.append(f"W2 {os.getloadavg()[0]:.1f}")
     c2, t_c2, _ = timed_dask(2, plans, settings, tmp / "cache2")
     t0 = time.perf_counter()
     cs = run_serial(plans, settings, str(tmp / "cache2"), True, None)
@@ -163,6 +168,7 @@ def main() -> None:
     sfm_s = w2.sfm_worker_s / max(1, w2.n_sfm)
     busy = w2.capture_worker_s + w2.sfm_worker_s
     print(f"\n{'path':44s} {'wall s':>8s} {'vs today':>9s}")
+    print(f"load average during the runs: {', '.join(loads)}")
     for label, t in [("A  today's serial check (check_session)", t_today),
                      ("S  new path in-process (--workers 0)", t_serial),
                      (f"W1 1 worker (start-up {up1:.1f} s not counted)", t_w1),
@@ -180,9 +186,9 @@ def main() -> None:
     print(f"task time in workers (2-worker run): capture {cap_s * 1000:.0f} ms, SfM run "
           f"{sfm_s * 1000:.0f} ms (per session and method); workers busy "
           f"{100 * busy / (2 * t_w2):.0f}% of 2 x wall")
-    print(f"scheduler overhead: {overhead * 1000:.2f} ms per empty task (2 workers); in the "
-          f"2-worker run (2 x wall - task time) / tasks = "
-          f"{1000 * max(0.0, 2 * t_w2 - busy) / n_tasks:.0f} ms per task")
+    print(f"scheduler overhead: {overhead * 1000:.2f} ms per empty task (2 workers); worker "
+          f"time not in a task in the 2-worker run (start, waits for a session's captures, "
+          f"transfers, tail): {1000 * max(0.0, 2 * t_w2 - busy) / n_tasks:.0f} ms per task")
 
     full_s = full_size_capture_s() if args.full_size else 1.0
     src = "measured" if args.full_size else "the issue's ~1 s figure (run --full-size)"

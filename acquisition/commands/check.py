@@ -159,6 +159,7 @@ def run(args: argparse.Namespace) -> int:
     except ClusterError as e:
         console.print(f"[red]cluster error[/]: {e}")
         return EXIT_CLUSTER
+    console.print(f"reading the index of {len(files)} session files ...")
     try:
         if cluster is not None:
             console.print(f"running on {cluster.description}")
