@@ -159,19 +159,20 @@ def test_a_worker_killed_mid_task_loses_and_duplicates_nothing(dataset: Path, cl
         assert len(s.labels) == len(set(s.labels)) == 5
 
 
-def test_ctrl_c_leaves_the_cache_consistent_and_a_rerun_finishes(dataset: Path,
-                                                                 tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", ["0", "1"])
+def test_ctrl_c_leaves_the_cache_consistent_and_a_rerun_finishes(dataset: Path, tmp_path: Path,
+                                                                 workers: str) -> None:
     cache, out = tmp_path / "cache", tmp_path / "report"
-    cmd = [sys.executable, "-m", "acquisition.cli", "check", str(dataset), "--workers", "0",
+    cmd = [sys.executable, "-m", "acquisition.cli", "check", str(dataset), "--workers", workers,
            "--methods", *METHODS, "--cache-dir", str(cache), "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(REPO_ROOT), "OMP_NUM_THREADS": "1"}
     proc = subprocess.Popen(cmd, cwd=REPO_ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     deadline = time.monotonic() + 120
     while not list(cache.rglob("*.npz")) and time.monotonic() < deadline \
             and proc.poll() is None:
         time.sleep(0.05)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)  # as Ctrl-C in a terminal: to every process of the group
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 130, err
     assert "run the same command to continue" in err and "Traceback" not in err
