@@ -94,8 +94,21 @@ def main() -> None:
                     help="how refracted RLFFs enter SfM (ends: the paper's method)")
     ap.add_argument("--pose-priors", action="store_true",
                     help="also run every method with the arm poses as mapper priors")
+    ap.add_argument("--workers", type=int, default=None,
+                    help="record the sequences as sessions and analyse them through `check`'s "
+                    "Dask machinery on N workers (0: in-process); see paper_tables_dask.py")
+    ap.add_argument("--sessions-dir", type=Path, help="with --workers: where the sessions go "
+                    "(reused when it has some; default: a temporary folder)")
     args = ap.parse_args()
     seqs = [(o, m) for o in OBJECTS for m in MOTIONS][:args.only]
+    if args.workers is not None:
+        import tempfile
+
+        from benchmarks.paper_tables_dask import run as run_dask
+
+        run_dask(seqs, OBJECTS, poses_for, args.captures, args.workers, args.refracted,
+                 args.sessions_dir or Path(tempfile.mkdtemp(prefix="paper_tables_")))
+        return
     methods = [*METHODS, *(f"{m} +priors" for m in METHODS if args.pose_priors)]
     results: dict[str, list] = {m: [] for m in methods}
     t0 = time.perf_counter()
