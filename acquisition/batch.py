@@ -32,6 +32,7 @@ from acquisition.batch_tasks import (
 from acquisition.dataset_report import Failure, SessionOutcome
 from rlff.sfm import SfmOptions
 
+FAILED = ("error", "cancelled")  #: future states of a task that will not deliver a result
 ProgressFn = Callable[[str, str], None]  #: (kind "capture" | "session", session name)
 
 
@@ -155,6 +156,7 @@ def run_distributed(client: Any, plans: list[SessionPlan], settings: CheckSettin
 
     run, t0 = DatasetRun(), time.perf_counter()
     token = uuid.uuid4().hex[:8]
+    lost_keys: set[str] = set()  # capture tasks that failed for good
     order = {p.name: n for n, p in enumerate(plans)}
     pending: dict[str, tuple[SessionPlan, list[Any], dict[str, str]]] = {}
     owner: dict[str, str] = {}  # future key -> session
@@ -179,8 +181,9 @@ def run_distributed(client: Any, plans: list[SessionPlan], settings: CheckSettin
             name = owner[fut.key]
             plan, capture_futs, lost = pending[name]
             if kinds[fut.key] == "capture":
-                if fut.status != "finished":  # e.g. KilledWorker: it killed workers too often
+                if fut.status in FAILED:  # e.g. KilledWorker: it killed workers too often
                     label = plan.captures[capture_futs.index(fut)].label
+                    lost_keys.add(fut.key)
                     lost[label] = f"task failed: {type(fut.exception()).__name__}: " \
                                   f"{fut.exception()}"
                 if progress:
@@ -188,7 +191,7 @@ def run_distributed(client: Any, plans: list[SessionPlan], settings: CheckSettin
                 remaining[name] -= 1
                 if remaining[name] == 0:
                     ok = [(f, c.arm_pose) for f, c in zip(capture_futs, plan.captures,
-                                                           strict=True) if f.status == "finished"]
+                                                           strict=True) if f.key not in lost_keys]
                     sfm = [client.submit(sfm_task, j, [f for f, _ in ok], [p for _, p in ok],
                                          cache_root, read_cache, pure=False, retries=retries,
                                          priority=10 * n_plans,
@@ -204,7 +207,7 @@ def run_distributed(client: Any, plans: list[SessionPlan], settings: CheckSettin
                 if remaining[name] == 0:
                     results = []
                     for f, j in zip(sfm_of[name], sfm_jobs(plan, settings, None), strict=True):
-                        if f.status == "finished":
+                        if f.status not in FAILED:
                             results.append(f.result())
                         else:
                             results.append(SfmTaskResult(name, j.method, None, error=(

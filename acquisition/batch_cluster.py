@@ -22,6 +22,9 @@ import psutil
 WORKER_MEMORY_BYTES = 3 * 2**30
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 JOBQUEUE_KINDS = ("slurm", "pbs")
+#: a worker is sent one task at a time (no queue on the worker): when a capture kills its
+#: worker, no innocent task queued there is counted as a suspect of the crash
+SCHEDULER_CONFIG = {"distributed.scheduler.worker-saturation": 1.0}
 
 
 class ClusterError(RuntimeError):
@@ -78,16 +81,18 @@ class Cluster:
 
 def local_cluster(n_workers: int, memory_limit: int | None = None) -> Cluster:
     """An embedded LocalCluster of ``n_workers`` single-threaded processes (blocks ~1 s)."""
+    import dask
     from distributed import Client, LocalCluster
 
     total = psutil.virtual_memory().total
     limit = memory_limit or max(WORKER_MEMORY_BYTES // 3, total // max(1, n_workers))
     dash = has_dashboard()
     try:  # ":0": a free port (the HTTP server runs even without bokeh)
-        cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
-                               memory_limit=limit, dashboard_address=":0",
-                               silence_logs=50, env=dict(WORKER_ENV),
-                               preload=["acquisition.batch_worker"])
+        with dask.config.set(SCHEDULER_CONFIG):
+            cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+                                   memory_limit=limit, dashboard_address=":0",
+                                   silence_logs=50, env=dict(WORKER_ENV),
+                                   preload=["acquisition.batch_worker"])
         client = Client(cluster)
     except (RuntimeError, OSError, TimeoutError) as e:
         raise ClusterError(f"cannot start a local Dask cluster of {n_workers} workers: "
@@ -140,7 +145,10 @@ def make_jobqueue_cluster(opts: ClusterOptions) -> Any:
                           "job_extra_directives": list(opts.job_extra)}
     if not has_dashboard():
         kw["scheduler_options"] = {"dashboard_address": None}
+    import dask
+
     try:
-        return cls(**{k: v for k, v in kw.items() if v is not None})
+        with dask.config.set(SCHEDULER_CONFIG):  # its scheduler runs in this process
+            return cls(**{k: v for k, v in kw.items() if v is not None})
     except (ValueError, TypeError, OSError) as e:
         raise ClusterError(f"cannot set up the {opts.kind} cluster: {e}") from None

@@ -64,17 +64,32 @@ def scheduler_overhead_s(client: object, n: int = 2000) -> float:
     return (time.perf_counter() - t0) / n
 
 
+def cpu_s() -> float:
+    """User + system CPU seconds of this process so far."""
+    import psutil
+
+    t = psutil.Process().cpu_times()
+    return t.user + t.system
+
+
+CPU: dict[str, float] = {}  # run label -> worker CPU seconds
+
+
 def timed_dask(n_workers: int, plans: list, settings: CheckSettings, cache: Path,
-               read_cache: bool = True) -> tuple[DatasetRun, float, float]:
-    """(run, wall s of the run, cluster start-up s) on a fresh LocalCluster."""
+               read_cache: bool = True, label: str = "") -> tuple[DatasetRun, float, float]:
+    """(run, wall s of the run, cluster start-up s) on a fresh LocalCluster; the workers'
+    CPU seconds during the run go to ``CPU[label]``."""
     t0 = time.perf_counter()
     cluster = local_cluster(n_workers)
     cluster.client.run(noop, 0)  # workers up and importable
     startup = time.perf_counter() - t0
     try:
+        before = sum(cluster.client.run(cpu_s).values())
         t0 = time.perf_counter()
         run = run_distributed(cluster.client, plans, settings, str(cache), read_cache, None)
-        return run, time.perf_counter() - t0, startup
+        wall = time.perf_counter() - t0
+        CPU[label] = sum(cluster.client.run(cpu_s).values()) - before
+        return run, wall, startup
     finally:
         cluster.close()
 
@@ -145,9 +160,9 @@ def main() -> None:
     serial = run_serial(plans, settings, None, True, None)
     t_serial = time.perf_counter() - t0
     loads.append(f"S {os.getloadavg()[0]:.1f}")
-    w1, t_w1, up1 = timed_dask(1, plans, settings, tmp / "cache1")
+    w1, t_w1, up1 = timed_dask(1, plans, settings, tmp / "cache1", label="W1")
     loads.append(f"W1 {os.getloadavg()[0]:.1f}")
-    w2, t_w2, up2 = timed_dask(2, plans, settings, tmp / "cache2")
+    w2, t_w2, up2 = timed_dask(2, plans, settings, tmp / "cache2", label="W2")
     loads.append(f"W2 {os.getloadavg()[0]:.1f}")
     c2, t_c2, _ = timed_dask(2, plans, settings, tmp / "cache2")
     t0 = time.perf_counter()
@@ -176,6 +191,9 @@ def main() -> None:
                      ("C  cached rerun, 2 workers", t_c2),
                      ("C  cached rerun, in-process", t_cs)]:
         print(f"{label:44s} {t:8.2f} {t_today / t:8.2f}x")
+    print(f"worker CPU during the run: W1 {CPU['W1']:.1f} s = {CPU['W1'] / t_w1:.2f} cores "
+          f"used, W2 {CPU['W2']:.1f} s = {CPU['W2'] / t_w2:.2f} cores used (an idle 2-core "
+          f"machine gives ~1 and ~2)")
     ratio = t_w1 / t_w2
     print(f"\n2 workers vs 1: {ratio:.2f}x ({'meets' if ratio >= TARGET_WORKERS else 'MISSES'}"
           f" the >= {TARGET_WORKERS}x target)")

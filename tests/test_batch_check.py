@@ -24,6 +24,7 @@ from acquisition.batch_plan import find_duplicates, plan_session, session_paths
 from tests.batch_fixtures import make_sessions
 from tests.conftest import REPO_ROOT
 
+pytestmark = pytest.mark.timeout(180)  # each test takes seconds; a hang fails, not blocks
 METHODS = ("sift-mono", "rlff-mono")
 SETTINGS = CheckSettings(METHODS)
 
@@ -157,6 +158,33 @@ def test_a_worker_killed_mid_task_loses_and_duplicates_nothing(dataset: Path, cl
     assert dist.n_captures == 10 and not dist.failures
     for s in dist.sessions:
         assert len(s.labels) == len(set(s.labels)) == 5
+
+
+def always_killing_capture_task(job, cache_root, read_cache):
+    """A capture that kills every worker that tries it (as one that runs out of memory)."""
+    if job.label.startswith("pose_0001"):
+        os.kill(os.getpid(), signal.SIGKILL)
+    return batch_tasks.capture_task(job, cache_root, read_cache)
+
+
+def test_a_capture_that_keeps_killing_workers_is_a_reported_failure(dataset: Path) -> None:
+    import dask
+    import distributed  # noqa: F401 -- loads its config defaults before they are overridden
+
+    from acquisition.batch_cluster import local_cluster
+
+    plans = plans_of(dataset)[:1]
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+        c = local_cluster(2, memory_limit=2 * 2**30)
+    try:
+        run = run_distributed(c.client, plans, SETTINGS, None, True, None,
+                              capture_fn=always_killing_capture_task)
+    finally:
+        c.close()
+    assert [f.capture for f in run.failures] == ["pose_0001_attempt_1"], run.failures
+    assert "KilledWorker" in run.failures[0].reason
+    (session,) = run.sessions
+    assert len(session.labels) == 4 and "pose_0001_attempt_1" not in session.labels
 
 
 @pytest.mark.parametrize("workers", ["0", "1"])
