@@ -26,6 +26,7 @@ from acquisition.batch_tasks import (
     SfmJob,
     SfmTaskResult,
     capture_task,
+    load_cached_sfm,
     options_dict,
     sfm_task,
 )
@@ -111,6 +112,32 @@ def collect(plan: SessionPlan, results: list[SfmTaskResult], run: DatasetRun,
             first.refracted_fraction, methods, warnings))
 
 
+def cached_session(plan: SessionPlan, settings: CheckSettings, cache_root: str | None,
+                   read_cache: bool, models_dir: Path | None) -> list[SfmTaskResult] | None:
+    """Every method's result of a session analysed before with these settings (read from the
+    cache here, no task), or None when one is missing."""
+    if not cache_root or not read_cache:
+        return None
+    keys = [j.key for j in capture_jobs(plan, settings)]
+    poses = [c.arm_pose for c in plan.captures]
+    results = []
+    for job in sfm_jobs(plan, settings, models_dir):
+        r = load_cached_sfm(job, keys, poses, cache_root)
+        if r is None:
+            return None
+        results.append(r)
+    return results
+
+
+def _collect_cached(plan: SessionPlan, results: list[SfmTaskResult], run: DatasetRun,
+                    models_dir: Path | None, progress: ProgressFn | None) -> None:
+    collect(plan, results, run, models_dir, {})
+    if progress:
+        for _ in plan.captures:
+            progress("capture", plan.name)
+        progress("session", plan.name)
+
+
 def _finish(run: DatasetRun, plans: list[SessionPlan], t0: float) -> DatasetRun:
     """Sessions and failures in plan order (the same whatever order tasks finished in)."""
     order = {p.name: n for n, p in enumerate(plans)}
@@ -129,6 +156,10 @@ def run_serial(plans: list[SessionPlan], settings: CheckSettings, cache_root: st
     ``capture_fn`` replaces :func:`capture_task` (same signature; for fault injection)."""
     run, t0 = DatasetRun(), time.perf_counter()
     for plan in plans:
+        cached = cached_session(plan, settings, cache_root, read_cache, models_dir)
+        if cached is not None:
+            _collect_cached(plan, cached, run, models_dir, progress)
+            continue
         captures = []
         for job in capture_jobs(plan, settings):
             captures.append(capture_fn(job, cache_root, read_cache))
@@ -165,6 +196,10 @@ def run_distributed(client: Any, plans: list[SessionPlan], settings: CheckSettin
     futures = []
     n_plans = len(plans)
     for n, plan in enumerate(plans):
+        cached = cached_session(plan, settings, cache_root, read_cache, models_dir)
+        if cached is not None:  # nothing to run
+            _collect_cached(plan, cached, run, models_dir, progress)
+            continue
         jobs = capture_jobs(plan, settings)
         futs = [client.submit(capture_fn, j, cache_root, read_cache, pure=False,
                               retries=retries, priority=n_plans - n,

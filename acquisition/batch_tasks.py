@@ -324,8 +324,43 @@ def run_sfm(job: SfmJob, used: list[CaptureResult], arm: list[Pose],
     return out
 
 
-def _outcome_to_json(o: MethodOutcome) -> str:
-    return json.dumps(dataclasses.asdict(o), allow_nan=True)
+def sfm_cache_fields(job: SfmJob, capture_keys: list[str],
+                     arm_poses: list[dict[str, Any]]) -> dict[str, Any]:
+    """The SfM entry's key: the captures used (their cache keys, in order), their arm poses,
+    the method and the SfM options."""
+    return {"kind": "sfm", "version": TASK_VERSION, "captures": list(capture_keys),
+            "arm_poses": [canonical_json(p) for p in arm_poses], "method": job.method,
+            "refracted": job.refracted, "options": job.options}
+
+
+def load_cached_sfm(job: SfmJob, capture_keys: list[str], arm_poses: list[dict[str, Any]],
+                    cache_root: str) -> SfmTaskResult | None:
+    """The cached result of this SfM run (its COLMAP project copied to ``job.export_dir``), or
+    None. Reads a few small files: a rerun of a finished session needs no task at all."""
+    t0 = time.perf_counter()
+    hit = ResultsCache(cache_root).load_dir("sessions", sfm_cache_fields(
+        job, capture_keys, arm_poses))
+    if hit is None:
+        return None
+    try:
+        doc = json.loads((hit / "result.json").read_text())
+        outcome = MethodOutcome(**doc.pop("outcome"))
+    except (OSError, ValueError, TypeError, KeyError):
+        return None
+    out = SfmTaskResult(**doc, outcome=outcome)
+    out.cached, out.captures_cached = True, len(capture_keys)
+    if job.export_dir and (hit / "colmap").is_dir():
+        shutil.rmtree(job.export_dir, ignore_errors=True)
+        shutil.copytree(hit / "colmap", job.export_dir)
+    out.worker_s = time.perf_counter() - t0
+    return out
+
+
+def _result_json(r: SfmTaskResult) -> str:
+    doc = {"session": r.session, "method": r.method, "outcome": dataclasses.asdict(r.outcome),
+           "capture_warnings": r.capture_warnings, "labels": r.labels,
+           "refracted_fraction": r.refracted_fraction}
+    return json.dumps(doc, allow_nan=True)
 
 
 def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[str, Any]],
@@ -335,9 +370,7 @@ def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[st
     out. Never raises for bad data: the reason is returned in ``error``."""
     t0 = time.perf_counter()
     out = SfmTaskResult(job.session, job.method, None)
-    used, arm = [], []
-    out.captures_cached = sum(c.cached for c in captures)
-    out.captures_worker_s = sum(c.worker_s for c in captures)
+    used, arm, poses = [], [], []
     for c, p in zip(captures, arm_poses, strict=True):
         if c.error:
             out.capture_errors[c.label] = c.error
@@ -345,39 +378,37 @@ def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[st
         if c.warning:
             out.capture_warnings[c.label] = c.warning
         used.append(c)
+        poses.append(p)
         arm.append(Pose.from_dict(p))
+    keys = [c.key for c in used]
+    if cache_root and read_cache:
+        hit = load_cached_sfm(job, keys, poses, cache_root)
+        if hit is not None:
+            hit.capture_errors = out.capture_errors
+            hit.captures_cached = sum(c.cached for c in captures)
+            hit.captures_worker_s = sum(c.worker_s for c in captures)
+            return hit
+    out.captures_cached = sum(c.cached for c in captures)
+    out.captures_worker_s = sum(c.worker_s for c in captures)
     out.labels = [c.label for c in used]
     out.refracted_fraction = [c.refracted_fraction for c in used]
-    fields = {"kind": "sfm", "version": TASK_VERSION, "captures": [c.key for c in used],
-              "arm_poses": [canonical_json(p) for c, p in zip(captures, arm_poses,
-                                                              strict=True) if not c.error],
-              "method": job.method, "refracted": job.refracted, "options": job.options}
     export_to = Path(job.export_dir) if job.export_dir else None
-    cache = ResultsCache(cache_root) if cache_root else None
-    hit = cache.load_dir("sessions", fields) if cache is not None and read_cache else None
-    if hit is not None:
-        doc = json.loads((hit / "outcome.json").read_text())
-        out.outcome, out.cached = MethodOutcome(**doc), True
-        if export_to is not None and (hit / "colmap").is_dir():
-            shutil.rmtree(export_to, ignore_errors=True)
-            shutil.copytree(hit / "colmap", export_to)
-        out.worker_s = time.perf_counter() - t0
-        return out
     try:
         out.outcome = run_sfm(job, used, arm, export_to)
     except Exception as e:  # noqa: BLE001 -- SfmError, SfmFeatureError, pycolmap errors
         out.error = f"{type(e).__name__}: {e}"
         out.worker_s = time.perf_counter() - t0
         return out
-    if cache is not None:
-        outcome = out.outcome
+    if cache_root:
+        doc = _result_json(out)
 
         def fill(d: Path) -> None:
-            (d / "outcome.json").write_text(_outcome_to_json(outcome))
+            (d / "result.json").write_text(doc)
             if export_to is not None and export_to.is_dir():
                 shutil.copytree(export_to, d / "colmap")
 
         with contextlib.suppress(OSError):  # a full cache disk costs the reuse, not the result
-            cache.store_dir("sessions", fields, fill)
+            ResultsCache(cache_root).store_dir("sessions", sfm_cache_fields(job, keys, poses),
+                                               fill)
     out.worker_s = time.perf_counter() - t0
     return out
