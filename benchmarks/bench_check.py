@@ -10,7 +10,9 @@ Run: ``python benchmarks/bench_check.py [--sessions 6] [--captures 6] [--data DI
 * S: the new in-process path (``--workers 0``), no cache;
 * W1 / W2: a LocalCluster of 1 / 2 single-threaded worker processes, fresh cache (cluster
   start-up reported separately and not in these times);
-* C: the cached rerun with unchanged settings (2 workers, and in-process);
+* C: the cached rerun with unchanged settings (2 workers, and in-process), and the whole
+  command (``rlff-capture check DIR --workers 2``: interpreter, planning, cluster start-up,
+  report) first and cached;
 * the scheduler's overhead per task (2,000 empty tasks through the same cluster);
 * ``--full-size``: one synthetic full-size Illum capture through the same analysis (decode +
   RLFF + features) for the per-capture cost in the estimate (slow: ~1 min to synthesise).
@@ -26,6 +28,7 @@ import json
 import os
 import shutil
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -173,6 +176,16 @@ def main() -> None:
         [asdict(s) for s in w2.sessions])
     print(f"2-worker results identical to the in-process ones: {same}")
 
+    cli = [sys.executable, "-m", "acquisition.cli", "check", str(data), "--workers", "2",
+           "--cache-dir", str(tmp / "cache_cli"), "--out", str(tmp / "report")]
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    t_cli = []
+    for _ in range(2):  # first run, then the cached rerun: everything a user waits for
+        t0 = time.perf_counter()
+        subprocess.run(cli, env=env, check=True, capture_output=True)
+        t_cli.append(time.perf_counter() - t0)
+    loads.append(f"CLI {os.getloadavg()[0]:.1f}")
+
     cluster = local_cluster(2)
     try:
         cluster.client.run(noop, 0)
@@ -194,6 +207,9 @@ def main() -> None:
     print(f"worker CPU during the run: W1 {CPU['W1']:.1f} s = {CPU['W1'] / t_w1:.2f} cores "
           f"used, W2 {CPU['W2']:.1f} s = {CPU['W2'] / t_w2:.2f} cores used (an idle 2-core "
           f"machine gives ~1 and ~2)")
+    print(f"end to end (rlff-capture check DIR --workers 2: start-up, planning, cluster, "
+          f"report): first {t_cli[0]:.1f} s, cached rerun {t_cli[1]:.1f} s = "
+          f"{t_cli[0] / t_cli[1]:.1f}x")
     ratio = t_w1 / t_w2
     print(f"\n2 workers vs 1: {ratio:.2f}x ({'meets' if ratio >= TARGET_WORKERS else 'MISSES'}"
           f" the >= {TARGET_WORKERS}x target)")
