@@ -215,3 +215,20 @@ def test_ctrl_c_leaves_the_cache_consistent_and_a_rerun_finishes(dataset: Path, 
     assert done.returncode == 0, done.stderr
     assert "from the cache" in done.stderr and (out / "dataset.md").is_file()
     assert "counted once" in (out / "dataset.md").read_text()
+
+
+def test_check_on_a_running_scheduler_writes_the_reports_and_models(dataset: Path, cluster,
+                                                                    tmp_path: Path,
+                                                                    capsys) -> None:
+    from acquisition.cli import main
+
+    address = cluster.client.scheduler.address
+    code = main(["check", str(dataset), "--scheduler", address, "--methods", "sift-mono",
+                 "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "rep")])
+    err = capsys.readouterr().err
+    assert code == 0, err
+    assert f"running on scheduler {address}" in err and "counted once" in err
+    assert (tmp_path / "rep" / "dataset.html").is_file()
+    assert (tmp_path / "rep" / "index.html").is_file()
+    assert list((tmp_path / "rep" / "colmap").glob("*/sift-mono/sparse/0/images.bin"))
+    assert cluster.n_workers() == 2  # connecting and disconnecting left the cluster running
