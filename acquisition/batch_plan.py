@@ -10,12 +10,15 @@ sessions whose captures are the same LFRs (a session, its ``.recovered`` copy an
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import glob
 import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from acquisition.results_cache import ResultsCache
 from rlff import session_format as sf
 from rlff.geometry import Pose
 
@@ -163,3 +166,32 @@ def find_duplicates(plans: list[SessionPlan]) -> list[SessionPlan]:
                   f"{keeper.name}; counted once")
     order = {id(p): n for n, p in enumerate(plans)}
     return sorted(kept, key=lambda p: order[id(p)])
+
+
+# ---- plans kept in the results cache (a rerun does not re-read or re-hash) ----------------
+def _plan_fields(path: Path) -> dict[str, Any]:
+    st = path.stat()
+    return {"kind": "plan", "version": 1, "path": str(path.resolve()), "size": st.st_size,
+            "mtime_ns": st.st_mtime_ns}
+
+
+def store_plan(plan: SessionPlan, cache: ResultsCache) -> None:
+    """Remember ``plan`` for this exact file (path, size, modification time)."""
+    doc = {"name": plan.name, "calibration_sha256": plan.calibration_sha256,
+           "calibration_offset": plan.calibration_offset, "error": plan.error,
+           "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures]}
+    with contextlib.suppress(OSError):  # the cache is an optimisation
+        cache.store_arrays("plans", _plan_fields(plan.path), {}, doc)
+
+
+def load_plan(path: Path, cache: ResultsCache) -> SessionPlan | None:
+    """The plan stored for this file, or None (new, changed or never planned)."""
+    try:
+        hit = cache.load_arrays("plans", _plan_fields(path))
+    except OSError:
+        return None
+    if hit is None:
+        return None
+    d = hit[1]
+    return SessionPlan(path, d["name"], d["calibration_sha256"], d["calibration_offset"],
+                       [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"])

@@ -232,3 +232,10 @@ def test_check_on_a_running_scheduler_writes_the_reports_and_models(dataset: Pat
     assert (tmp_path / "rep" / "index.html").is_file()
     assert list((tmp_path / "rep" / "colmap").glob("*/sift-mono/sparse/0/images.bin"))
     assert cluster.n_workers() == 2  # connecting and disconnecting left the cluster running
+    # the same command again: plans and results are cached, so no scheduler is even needed
+    code = main(["check", str(dataset), "--scheduler", "tcp://127.0.0.1:9", "--methods",
+                 "sift-mono", "--cache-dir", str(tmp_path / "cache"), "--out",
+                 str(tmp_path / "rep")])
+    err = capsys.readouterr().err
+    assert code == 0 and "every result is in the cache: no cluster started" in err, err
+    assert "(10 from the cache)" in err

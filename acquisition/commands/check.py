@@ -17,6 +17,7 @@ all unreadable); 130 Ctrl-C (what is cached so far is kept; rerun to continue).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -127,13 +128,15 @@ def to_session_checks(sessions: list[Any]) -> list[Any]:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from acquisition.batch import CheckSettings, run_distributed, run_serial
+    from acquisition.batch import CheckSettings, cached_session, run_distributed, run_serial
     from acquisition.batch_cluster import ClusterError
     from acquisition.batch_plan import (
         DatasetError,
         find_duplicates,
+        load_plan,
         plan_session,
         session_paths,
+        store_plan,
         unique_names,
     )
     from acquisition.batch_progress import DatasetProgress
@@ -154,20 +157,37 @@ def run(args: argparse.Namespace) -> int:
     settings = CheckSettings(tuple(args.methods), args.rlff_mode, args.refracted)
     models = None if args.no_export else out / "colmap"
     t0 = time.perf_counter()
+    console.print(f"reading the index of {len(files)} session files ...")
+    known = {} if args.no_cache else {f: load_plan(f, cache) for f in files}
+    need_cluster = True
+    if all(known.get(f) for f in files):  # nothing new: maybe nothing to run at all
+        trial = [dataclasses.replace(known[f]) for f in files]  # type: ignore[type-var]
+        unique_names(trial)
+        need_cluster = not all(
+            cached_session(p, settings, str(cache_root), True, None) is not None
+            for p in find_duplicates(trial))
+        if not need_cluster:
+            console.print("every result is in the cache: no cluster started")
     try:
-        cluster = open_cluster(args)
+        cluster = open_cluster(args) if need_cluster else None
     except ClusterError as e:
         console.print(f"[red]cluster error[/]: {e}")
         return EXIT_CLUSTER
-    console.print(f"reading the index of {len(files)} session files ...")
     try:
         if cluster is not None:
             console.print(f"running on {cluster.description}")
             console.print(f"dashboard: {cluster.dashboard}" if cluster.dashboard else
                           "dashboard: none (install bokeh>=3.1 for the Dask dashboard)")
-            plans = cluster.client.gather(cluster.client.map(plan_session, files, pure=False))
+        new = [f for f in files if not known.get(f)]
+        if cluster is not None and new:
+            planned = cluster.client.gather(cluster.client.map(plan_session, new, pure=False))
         else:
-            plans = [plan_session(f) for f in files]
+            planned = [plan_session(f) for f in new]
+        for p in planned:
+            store_plan(p, cache)
+        by_path = {**{f: p for f, p in known.items() if p}, **dict(zip(new, planned,
+                                                                       strict=True))}
+        plans = [by_path[f] for f in files]
         unique_names(plans)
         todo = find_duplicates(plans)
         notes = [f"{p.name}: {p.note}" for p in plans if p.note]
