@@ -75,3 +75,21 @@ def test_names_made_unique_across_folders() -> None:
              SessionPlan(Path("/d2/t.mcap"), "t")]
     unique_names(plans)
     assert [p.name for p in plans] == ["d1_s", "d2_s", "t"]
+
+
+def test_plans_are_kept_per_exact_file(tmp_path: Path) -> None:
+    import os
+
+    from acquisition.batch_plan import load_plan, store_plan
+    from acquisition.results_cache import ResultsCache
+
+    cache = ResultsCache(tmp_path / "cache")
+    f = tmp_path / "bad.mcap"
+    f.write_bytes(b"not an mcap at all")
+    assert load_plan(f, cache) is None
+    store_plan(plan_session(f), cache)
+    again = load_plan(f, cache)
+    assert again is not None and "not an MCAP file" in again.error and again.path == f
+    f.write_bytes(b"not an mcap either!")  # changed: planned again
+    os.utime(f, ns=(1, 1))
+    assert load_plan(f, cache) is None
