@@ -1,9 +1,9 @@
 """Running ``check`` over a dataset: capture tasks, then SfM tasks per session, on a Dask
 cluster or in-process; results gathered into :class:`~acquisition.dataset_report.SessionOutcome`.
 
-:func:`run_dataset` takes the session plans (:mod:`acquisition.batch_plan`) and an executor:
-``None`` runs every task here, one after another (``--workers 0``); a
-``distributed.Client`` runs capture tasks as they fit and submits a session's SfM tasks (one
+:func:`run_serial` runs every task of the session plans (:mod:`acquisition.batch_plan`) here,
+one after another (``--workers 0``); :func:`run_distributed` runs them on a
+``distributed.Client``: capture tasks as they fit, then it submits a session's SfM tasks (one
 per method) as soon as its captures are done, with priority, so finished sessions free their
 workers' memory early. Both paths call the same task functions in the same order per session,
 so they give the same results. A task lost with a killed worker is re-run by Dask (its future
@@ -85,7 +85,8 @@ def sfm_jobs(plan: SessionPlan, settings: CheckSettings, models_dir: Path | None
 def collect(plan: SessionPlan, results: list[SfmTaskResult], run: DatasetRun,
             models_dir: Path | None, lost: dict[str, str]) -> None:
     """Fold one session's SfM results (in method order) into ``run``."""
-    first = results[0]
+    # the captures used are the same for every method; take them from one that ran
+    first = next((r for r in results if r.outcome is not None), results[0])
     run.n_captures += len(first.capture_errors) + len(first.labels) + len(lost)
     run.n_captures_cached += first.captures_cached
     run.capture_worker_s += first.captures_worker_s
