@@ -41,8 +41,9 @@ from rlff.metrics import (
     running_trajectory_error,
     scene_metrics,
 )
-from rlff.sfm import FrameFeatures, PinholeView, SfmOptions, ViewFeatures, reconstruct
+from rlff.sfm import FrameFeatures, SfmOptions, ViewFeatures, reconstruct
 from rlff.sfm.export import export_colmap, to_uint8_rgb
+from rlff.sfm.features import PinholeView
 
 TASK_VERSION = 1  #: bump when what a task computes changes (invalidates cached entries)
 
@@ -258,7 +259,7 @@ class SfmJob:
     export_dir: str  #: where the COLMAP project goes ("" = no export)
 
     def sfm_options(self) -> SfmOptions:
-        from rlff.sfm import MatchingOptions
+        from rlff.sfm.matching import MatchingOptions
 
         d = dict(self.options)
         d["matching"] = MatchingOptions(**d["matching"])
