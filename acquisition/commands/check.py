@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     summary = (f"{len(result.sessions)} sessions, {result.n_captures} captures "
                f"({result.n_captures_cached} from the cache), {result.n_sfm} SfM runs "
                f"({result.n_sfm_cached} from the cache), {len(failures)} failures, "
-               f"{wall:.1f} s")
+               f"{wall:.1f} s to plan and analyse")
     page = write_report(to_session_checks(result.sessions), out)
     dataset = write_dataset_report(result.sessions, failures, notes, out, summary)
     print(markdown_table(table_rows(to_session_checks(result.sessions))))
