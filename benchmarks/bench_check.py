@@ -130,6 +130,9 @@ def main() -> None:
     ap.add_argument("--sessions", type=int, default=6)
     ap.add_argument("--captures", type=int, default=6, help="captures per session")
     ap.add_argument("--data", type=Path, help="use (or create) the sessions in this folder")
+    ap.add_argument("--pairs", type=int, default=0, metavar="K",
+                    help="only time 1 vs 2 workers, K alternating pairs (less drift from a "
+                    "changing machine load), then stop")
     ap.add_argument("--full-size", action="store_true",
                     help="also time one full-size Illum capture (slow)")
     args = ap.parse_args()
@@ -150,6 +153,20 @@ def main() -> None:
     n_tasks = n_caps + len(plans) * len(METHODS)
     print(f"{len(plans)} sessions, {n_caps} captures, methods {', '.join(METHODS)}: "
           f"{n_tasks} tasks")
+
+    if args.pairs:
+        ratios = []
+        for k in range(args.pairs):
+            _, a, _ = timed_dask(1, plans, settings, tmp / f"p1_{k}", label="W1")
+            _, b, _ = timed_dask(2, plans, settings, tmp / f"p2_{k}", label="W2")
+            ratios.append(a / b)
+            print(f"pair {k + 1}: 1 worker {a:.1f} s ({CPU['W1'] / a:.2f} cores), 2 workers "
+                  f"{b:.1f} s ({CPU['W2'] / b:.2f} cores): {a / b:.2f}x; {load()}", flush=True)
+        med = statistics.median(ratios)
+        print(f"2 workers vs 1, median of {args.pairs}: {med:.2f}x ("
+              f"{'meets' if med >= TARGET_WORKERS else 'MISSES'} the >= {TARGET_WORKERS}x target)")
+        shutil.rmtree(tmp, ignore_errors=True)
+        return
 
     from acquisition.report import check_session
 
