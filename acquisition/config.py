@@ -50,7 +50,8 @@ class QualitySection(StrictModel):
     """On-line quality check (RLFF + SfM after each capture)."""
 
     enabled: bool = False
-    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo"] = "rlff-mono"
+    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo",
+                    "rlff-hybrid"] = "rlff-mono"
     rlff_mode: Literal["fast", "paper"] = "fast"
     rlff_refracted: Literal["ends", "drop", "observed"] = Field(
         "ends", description="refracted RLFFs in SfM: ends = both characteristic points "
@@ -73,6 +74,14 @@ class QualitySection(StrictModel):
     max_wait_s: float = Field(0.0, ge=0, description="how long the loop may wait after a "
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")
+    max_pose_residual_mm: float = Field(
+        5.0, gt=0, description="geometric verdict: a registered capture fails when its SfM "
+        "camera centre, Sim3-fitted to the arm's, is farther than this from the arm's")
+    max_pose_residual_deg: float = Field(
+        2.0, gt=0, description="same, for the camera orientation")
+    max_reprojection_px: float = Field(
+        2.0, gt=0, description="a capture fails when the mean reprojection error of its "
+        "observations exceeds this")
     sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0)
     sfm_init_min_num_inliers: int = Field(30, ge=5)
     sfm_abs_pose_min_num_inliers: int = Field(15, ge=5)

@@ -13,6 +13,13 @@ Data flow (the arm never waits unless ``quality.max_wait_s`` > 0):
    (few features, saturated, blurred; shorter shutter when saturated), ``insert`` a view
    half-way between the last registered pose and one that did not register, or ``stop`` when
    ``stop_when_registered`` captures are registered (and the error target is met).
+4. The geometric verdict (:mod:`acquisition.verdict`): a capture passes only if it registered
+   and its SfM pose agrees with the arm's within ``quality.max_pose_residual_mm`` / ``_deg``
+   and its reprojection error within ``quality.max_reprojection_px``; a capture that
+   registered but disagrees is re-captured like a bad picture. When the session ends
+   (:meth:`QualityChecker.close`) every verdict is recomputed against the final model and a
+   session verdict (good, or bad with the reasons) is published on ``/quality/status``
+   (``pose_index`` -1, ``final`` true) and in the progress display.
 """
 
 from __future__ import annotations
@@ -30,6 +37,14 @@ from acquisition.config import ConfigError, QualitySection, SessionConfig
 from acquisition.orchestrator import ProgressSink, QualityAction
 from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
 from acquisition.recorder import SessionRecorder
+from acquisition.verdict import (
+    CaptureVerdict,
+    GeometryLimits,
+    SessionVerdict,
+    judge_geometry,
+    residuals_for,
+    session_verdict,
+)
 from drivers.base import ArmState, CapturedFile
 from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
@@ -52,6 +67,11 @@ class Verdict:
     register_s: float = 0.0
     lag_s: float = 0.0
     queue_length: int = 0
+    pose_residual_mm: float = math.nan
+    pose_residual_deg: float = math.nan
+    track_length: float = math.nan
+    #: why it failed: "picture" (before SfM), "unregistered", "geometry"; "" when passed
+    failure: str = ""
 
     @property
     def key(self) -> tuple[int, int]:
@@ -72,13 +92,15 @@ class Verdict:
             "trajectory_error_deg": self.trajectory_error_deg,
             "model_n_frames": self.model_n_frames, "queue_length": self.queue_length,
             "lag_s": self.lag_s, "decode_s": a.decode_s, "extract_s": a.extract_s,
-            "register_s": self.register_s, "passed": self.passed, "reason": self.reason}
+            "register_s": self.register_s, "pose_residual_mm": self.pose_residual_mm,
+            "pose_residual_deg": self.pose_residual_deg, "track_length": self.track_length,
+            "passed": self.passed, "reason": self.reason}
         return {k: v for k, v in body.items() if not (isinstance(v, float) and math.isnan(v))}
 
     def note(self) -> str:
         a = self.analysis
-        err = "" if math.isnan(self.trajectory_error_mm) else \
-            f", traj {self.trajectory_error_mm:.2f} mm"
+        err = "" if math.isnan(self.pose_residual_mm) else \
+            f", residual {self.pose_residual_mm:.1f} mm {self.pose_residual_deg:.2f} deg"
         reg = "registered" if self.registered else "NOT registered"
         return (f"check pose {a.pose_index}/{a.attempt}: {reg}, {a.n_rlff} RLFF "
                 f"({100 * a.refracted_fraction if a.n_rlff else 0:.0f}% refracted){err}, "
@@ -118,6 +140,8 @@ class QualityChecker:
                  progress: ProgressSink | None = None) -> None:
         self.q, self.recorder, self.progress = q, recorder, progress
         self.verdicts: list[Verdict] = []
+        self.session: SessionVerdict | None = None  #: set by close()
+        self.limits = GeometryLimits.of(q)
         self._pool = ProcessPoolExecutor(
             q.workers, mp_context=multiprocessing.get_context("spawn"),
             initializer=init_worker, initargs=(calibration_tar,))
@@ -184,6 +208,9 @@ class QualityChecker:
             except queue.Empty:
                 return
             block = False
+            if isinstance(item, SessionVerdict):
+                self._publish_session(item)
+                continue
             self._in_flight -= 1
             if isinstance(item, BaseException):
                 raise item
@@ -194,8 +221,18 @@ class QualityChecker:
             if self.progress is not None:
                 self.progress.note(item.note())
 
+    def _publish_session(self, verdict: SessionVerdict) -> None:
+        self.session = verdict
+        if self.recorder is not None:
+            self.recorder.record_quality(verdict.status())
+        if self.progress is not None:
+            self.progress.note(verdict.summary())
+
     def _sfm_loop(self) -> None:
-        """SfM thread: register analysed captures in capture order."""
+        """SfM thread: register analysed captures in capture order; on the end marker, the
+        final verdicts against the final model."""
+        everything: list[Verdict] = []
+        in_model: list[Verdict] = []
         try:
             self.sfm = IncrementalSfM(sfm_options(self.q))
             arm_poses: list[Pose] = []
@@ -207,24 +244,60 @@ class QualityChecker:
                     self._done.put(e)
                     continue
                 passed, reason = judge(analysis, self.q)
-                v = Verdict(analysis, arm_pose, passed, reason)
+                v = Verdict(analysis, arm_pose, passed, reason, failure="" if passed
+                            else "picture")
+                everything.append(v)
                 if passed and analysis.features is not None:
                     st = self.sfm.add_view(analysis.features, arm_pose)
                     arm_poses.append(arm_pose)
+                    in_model.append(v)
                     v.registered, v.register_s = st.registered, st.elapsed_s
                     v.reprojection_error_px, v.model_n_frames = st.reprojection_error_px, \
                         st.model_n_frames
-                    err = running_trajectory_error(self.sfm.result().trajectory(), arm_poses)
+                    v.track_length = st.mean_track_length
+                    traj = self.sfm.result().trajectory()
+                    err = running_trajectory_error(traj, arm_poses)
                     if err is not None:
                         v.trajectory_error_mm, v.trajectory_error_deg = err
+                    res = residuals_for(traj, arm_poses, self.limits)[-1]
+                    if res is not None:
+                        v.pose_residual_mm, v.pose_residual_deg = \
+                            res.translation_mm, res.rotation_deg
+                    v.passed, v.reason = judge_geometry(
+                        v.registered, res, v.reprojection_error_px, self.limits,
+                        sum(p is not None for p in traj))
+                    v.failure = "" if v.passed else \
+                        "geometry" if v.registered else "unregistered"
                 analysis.features = None  # free memory; the model holds what it needs
                 v.lag_s = time.monotonic() - t_submit
                 self._done.put(v)
+            self._done.put(self._final(everything, in_model))
         except BaseException as e:  # surfaced in the orchestrator thread by _collect
             self._done.put(e)
         finally:
             if self.sfm is not None:
                 self.sfm.close()
+
+    def _final(self, everything: list[Verdict], in_model: list[Verdict]) -> SessionVerdict:
+        """Every capture judged again against the final model; the session verdict."""
+        assert self.sfm is not None
+        traj = self.sfm.result().trajectory()
+        res = residuals_for(traj, [v.arm_pose for v in in_model], self.limits)
+        n_reg = sum(p is not None for p in traj)
+        final: dict[int, CaptureVerdict] = {}
+        for k, v in enumerate(in_model):
+            r, st = res[k], self.sfm.statuses[k]
+            passed, reason = judge_geometry(traj[k] is not None, r, st.reprojection_error_px,
+                                            self.limits, n_reg)
+            final[id(v)] = CaptureVerdict(
+                v.analysis.pose_index, v.analysis.attempt, v.analysis.role,
+                traj[k] is not None, passed, reason,
+                math.nan if r is None else r.translation_mm,
+                math.nan if r is None else r.rotation_deg,
+                st.reprojection_error_px, st.mean_track_length)
+        return session_verdict([final.get(id(v)) or CaptureVerdict(
+            v.analysis.pose_index, v.analysis.attempt, v.analysis.role, False, False, v.reason)
+            for v in everything])
 
     # ---- policies ------------------------------------------------------------------------
     def _decide(self, pose_index: int) -> QualityAction | None:
@@ -235,7 +308,8 @@ class QualityChecker:
             self._decided.add(v.key)
             a = v.analysis
             budget = self._extra < q.max_extra_captures
-            if not v.passed and q.recapture_on_fail and budget and a.role != "inserted" \
+            if not v.passed and v.failure != "unregistered" and q.recapture_on_fail and budget \
+                    and a.role != "inserted" \
                     and self._recaptures.get(a.pose_index, 0) < q.max_recaptures_per_pose \
                     and a.attempt == self._latest.get(a.pose_index):
                 self._recaptures[a.pose_index] = self._recaptures.get(a.pose_index, 0) + 1

@@ -18,6 +18,7 @@ Trajectory accuracy against the arm: :func:`align_sim3` (Umeyama), then
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -68,7 +69,7 @@ def scene_metrics(result: object) -> SceneMetrics:
     """Metrics of an :class:`rlff.sfm.mapping.SfmResult` (duck-typed)."""
     frames = result.frames  # type: ignore[attr-defined]
     method = frames[0].features.method if frames else ""
-    count_scale = 0.5 if method.startswith("rlff") else 1.0
+    count_scale = 0.5 if method in ("rlff-mono", "rlff-stereo") else 1.0
     track_scale = 0.5 if method.endswith("stereo") else 1.0
     feats = [v.n for f in frames for v in f.features.views]
     stats = list(result.pair_stats.values())  # type: ignore[attr-defined]
@@ -249,3 +250,94 @@ def hand_eye(base_from_gripper: Sequence[Pose], world_from_camera: Sequence[Pose
         [p.rotation for p in base_from_gripper], [p.translation_m for p in base_from_gripper],
         [c.rotation for c in cams], [c.translation_m for c in cams], method=method)
     return Pose(np.asarray(t_cam2gripper).reshape(3), np.asarray(r_cam2gripper))
+
+
+# ---- per-capture pose residuals against the arm (the quality check's geometric verdict) -----
+@dataclass(frozen=True)
+class PoseResidual:
+    """A registered capture's SfM pose, brought into the reference (arm) frame by a Sim3, against
+    the reference pose: ``translation_mm`` between the camera centres, ``rotation_deg`` between
+    the orientations. ``inlier``: the capture was part of the set the Sim3 was fitted on."""
+
+    translation_mm: float
+    rotation_deg: float
+    inlier: bool = True
+
+
+def fit_pose_sim3(estimated: Sequence[Pose], reference: Sequence[Pose],
+                  lever_m: float | None = None) -> Sim3:
+    """Sim3 taking estimated camera poses onto reference poses, on centres *and* orientations.
+
+    Each pose contributes its centre and the three points one lever arm along its camera axes
+    (``lever_m`` in reference units; default the RMS spread of the reference centres, at least
+    1 cm; on the estimated side the lever is scaled by the ratio of the centres' spreads), then
+    :func:`umeyama` fits all of them. Unlike :func:`align_sim3` this is determined for a
+    straight (collinear) path and for two captures. Raises DegenerateAlignmentError for fewer
+    than two poses or coincident centres.
+    """
+    if len(estimated) != len(reference):
+        raise ValueError(f"fit_pose_sim3: {len(estimated)} estimated vs {len(reference)} "
+                         "reference poses")
+    if len(estimated) < 2:
+        raise DegenerateAlignmentError(
+            f"a pose Sim3 needs >= 2 camera poses, got {len(estimated)}")
+    src = np.array([p.translation_m for p in estimated])
+    dst = np.array([p.translation_m for p in reference])
+    spread_s = float(np.sqrt(np.mean(np.sum((src - src.mean(0)) ** 2, axis=1))))
+    spread_d = float(np.sqrt(np.mean(np.sum((dst - dst.mean(0)) ** 2, axis=1))))
+    if spread_s <= 1e-12 or spread_d <= 1e-12:
+        raise DegenerateAlignmentError("camera centres coincide; the scale is undetermined")
+    lever_d = max(spread_d, 0.01) if lever_m is None else float(lever_m)
+    lever_s = lever_d * spread_s / spread_d
+    pts_s = [src] + [src + lever_s * np.array([p.rotation[:, k] for p in estimated])
+                     for k in range(3)]
+    pts_d = [dst] + [dst + lever_d * np.array([p.rotation[:, k] for p in reference])
+                     for k in range(3)]
+    return umeyama(np.vstack(pts_s), np.vstack(pts_d))
+
+
+def _residual(sim3: Sim3, est: Pose, ref: Pose, inlier: bool) -> PoseResidual:
+    aligned = sim3.apply_pose(est)
+    return PoseResidual(
+        1000.0 * float(np.linalg.norm(aligned.translation_m - ref.translation_m)),
+        float(np.degrees(rotation_angle_rad(aligned.rotation.T @ ref.rotation))), inlier)
+
+
+def pose_residuals(estimated: Sequence[Pose | None], reference: Sequence[Pose],
+                   outlier_mm: float = math.inf, outlier_deg: float = math.inf,
+                   min_registered: int = 3) -> list[PoseResidual | None]:
+    """Per-capture residuals of SfM poses against reference (arm) poses after a robust Sim3.
+
+    ``estimated[i]`` is world_from_camera in SfM units (None: not registered), ``reference[i]``
+    the arm's camera pose. The Sim3 (:func:`fit_pose_sim3`) is fitted on the registered
+    captures; while the worst inlier's residual exceeds ``outlier_mm`` or ``outlier_deg`` and
+    more than ``min_registered`` inliers remain, that capture is taken out and the Sim3
+    refitted, so one bad capture does not spread its error over the good ones. Returns one
+    entry per capture: None where unregistered, or for every capture while fewer than
+    ``min_registered`` are registered (the geometry is not determined yet).
+    """
+    if len(estimated) != len(reference):
+        raise ValueError("estimated and reference trajectories differ in length")
+    idx = [i for i, p in enumerate(estimated) if p is not None]
+    out: list[PoseResidual | None] = [None] * len(estimated)
+    if len(idx) < max(2, min_registered):
+        return out
+    inliers = list(idx)
+    while True:
+        try:
+            sim3 = fit_pose_sim3([estimated[i] for i in inliers],  # type: ignore[misc]
+                                 [reference[i] for i in inliers])
+        except DegenerateAlignmentError:
+            return out
+        res = {i: _residual(sim3, estimated[i], reference[i], True)  # type: ignore[arg-type]
+               for i in inliers}
+        worst = max(inliers, key=lambda i: max(res[i].translation_mm / outlier_mm,
+                                               res[i].rotation_deg / outlier_deg))
+        bad = res[worst].translation_mm > outlier_mm or res[worst].rotation_deg > outlier_deg
+        if not bad or len(inliers) <= max(2, min_registered):
+            break
+        inliers.remove(worst)
+    for i in idx:
+        out[i] = res[i] if i in res else _residual(
+            sim3, estimated[i], reference[i], False)  # type: ignore[arg-type]
+    return out

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 import pytest
 
@@ -253,13 +254,57 @@ def test_refracted_handling_options() -> None:
                          pz1=np.array([0.5, 0.4]), pz2=np.array([0.5, 0.7]),
                          k=np.array([40.0, 12.0]), l=np.array([31.0, 20.0]),
                          descriptors=desc, refracted=np.array([False, True]))
-    assert refracted_as(rl, cam, "ends") is rl
+    ends = refracted_as(rl, cam, "ends")
+    np.testing.assert_array_equal(ends.pz2, [0.5, 0.7])  # refracted: both ends kept
+    assert ends.px[1] == rl.px[1] and ends.pz1[1] == rl.pz1[1]
     dropped = refracted_as(rl, cam, "drop")
-    np.testing.assert_array_equal(dropped.px, [0.01])
+    assert len(dropped.px) == 1 and dropped.pz1[0] == 0.5
     seen = refracted_as(rl, cam, "observed")
     uv, ok = cam.project(np.column_stack([seen.px, seen.py, seen.pz1]))
     np.testing.assert_allclose(uv[1], [12.5, 20.5], atol=1e-9)  # where it is seen
     assert seen.pz1[1] == seen.pz2[1] == pytest.approx(0.55)
-    assert seen.px[0] == rl.px[0] and seen.pz1[0] == rl.pz1[0]  # Lambertian unchanged
+    for moved in (ends, dropped, seen):
+        # Lambertian: one point exactly where the feature is seen (k, l), at its depth,
+        # not a projection of the (noisy) characteristic point
+        uv, _ = cam.project(np.column_stack([moved.px, moved.py, moved.pz1])[:1])
+        np.testing.assert_allclose(uv[0], [40.5, 31.5], atol=1e-9)
+        assert moved.pz1[0] == moved.pz2[0] == 0.5
+    pts, ends_lbl, _ = characteristic_points(ends)
+    assert list(ends_lbl) == [END_SINGLE, END_FRONT, END_BACK]  # no duplicated Lambertian end
     with pytest.raises(SfmFeatureError, match="choose one of"):
         refracted_as(rl, cam, "mirror")
+
+
+def test_sift_range_is_declared_not_guessed() -> None:
+    """A [0, 1] light field whose values reach 1.01 (noise, devignetting) still gives SIFT
+    features; the old max-based guess took it as 0-255 and found none."""
+    from rlff.sfm.features import SfmFeatureError, sift_view_features, to_uint8
+
+    rng = np.random.default_rng(3)
+    img = np.clip(rng.random((96, 128)), 0, 1).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), 1.5) * 0.9
+    img = (img - img.min()) / (img.max() - img.min())
+    over = img.copy()
+    over[10, 10] = 1.01
+    n_ref = sift_view_features(img).n
+    assert n_ref > 20
+    assert sift_view_features(over).n == pytest.approx(n_ref, rel=0.05)  # old code: 0
+    assert to_uint8(np.array([[0.0, 0.5, 1.01]]), (0.0, 1.0)).tolist() == [[0, 128, 255]]
+    assert to_uint8(np.array([[0.0, 127.5, 255.0]]), (0.0, 255.0)).tolist() == [[0, 128, 255]]
+    with pytest.raises(SfmFeatureError, match="value_range"):
+        to_uint8(img, (1.0, 1.0))
+
+
+def test_frame_features_of_a_lightfield_reaching_1_01() -> None:
+    """frame_features on a light field with values up to 1.01: SIFT methods find the same
+    features as on the clipped one."""
+    rng = np.random.default_rng(5)
+    base = cv2.GaussianBlur(rng.random((H_PX, W_PX)).astype(np.float32), (0, 0), 1.5)
+    base = (base - base.min()) / (base.max() - base.min())
+    data = np.ascontiguousarray(np.broadcast_to(base * 1.01, (5, 5, H_PX, W_PX)))
+    lf = LightField(data.astype(np.float32), make_lf().H, D=1.0)
+    assert lf.data.max() > 1.0
+    clipped = LightField(np.clip(lf.data, 0, 1), lf.H, D=1.0)
+    for method in ("sift-mono", "sift-stereo"):
+        n = frame_features(lf, method).views[0].n
+        assert n > 20 and n == pytest.approx(frame_features(clipped, method).views[0].n, rel=0.1)

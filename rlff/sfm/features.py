@@ -27,7 +27,7 @@ import numpy as np
 
 from rlff.lightfield import LightField
 
-METHODS: tuple[str, ...] = ("rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo")
+METHODS: tuple[str, ...] = ("rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo", "rlff-hybrid")
 
 END_FRONT = 0  #: characteristic point at pz1 (near end of the interval of Sturm)
 END_BACK = 1  #: characteristic point at pz2 (far end)
@@ -211,19 +211,33 @@ def rlff_view_features(rlff: RLFFLike, camera: PinholeView,
     return ViewFeatures(uv[ok], desc[src[ok]], ends[ok], src[ok])
 
 
-def _to_uint8(image: np.ndarray) -> np.ndarray:
+#: value range of light-field samples (``LightField.data``: white = 1; values above are kept
+#: by decoders and simulators and are clipped here, never taken as a different scale)
+LIGHTFIELD_RANGE: tuple[float, float] = (0.0, 1.0)
+
+
+def to_uint8(image: np.ndarray, value_range: tuple[float, float]) -> np.ndarray:
+    """Grey or RGB image -> uint8 grey, mapping ``value_range`` (lo, hi) to 0..255, clipped.
+
+    The range is declared by the caller, never guessed from the data: a [0, 1] image whose
+    values reach 1.01 is still a [0, 1] image. Raises SfmFeatureError for an empty range.
+    """
+    lo, hi = float(value_range[0]), float(value_range[1])
+    if not (np.isfinite(lo) and np.isfinite(hi) and hi > lo):
+        raise SfmFeatureError(f"value_range {value_range} must be finite with hi > lo")
     img = np.asarray(image, dtype=np.float64)
     if img.ndim == 3:
         img = img[..., :3] @ np.array([0.299, 0.587, 0.114]) if img.shape[2] >= 3 else img[..., 0]
-    scale = 255.0 if img.max(initial=0.0) <= 1.0 else 1.0
-    return np.clip(np.round(img * scale), 0, 255).astype(np.uint8)
+    return np.clip(np.round((img - lo) * (255.0 / (hi - lo))), 0, 255).astype(np.uint8)
 
 
 def sift_view_features(image: np.ndarray, max_features: int = 8000,
-                       contrast_threshold: float = 0.02) -> ViewFeatures:
-    """OpenCV SIFT on one view (float in [0, 1] or 0-255, grey or RGB)."""
+                       contrast_threshold: float = 0.02,
+                       value_range: tuple[float, float] = LIGHTFIELD_RANGE) -> ViewFeatures:
+    """OpenCV SIFT on one view (grey or RGB; ``value_range`` maps to 0..255, e.g. (0, 255)
+    for 8-bit data; raises SfmFeatureError for an empty range)."""
     sift = cv2.SIFT_create(nfeatures=max_features, contrastThreshold=contrast_threshold)
-    kps, desc = sift.detectAndCompute(_to_uint8(image), None)
+    kps, desc = sift.detectAndCompute(to_uint8(image, value_range), None)
     if desc is None or len(kps) == 0:
         return ViewFeatures(np.zeros((0, 2)), np.zeros((0, 128), np.uint8),
                             np.zeros(0, np.int8), np.zeros(0, np.int64))
@@ -236,51 +250,102 @@ def sift_view_features(image: np.ndarray, max_features: int = 8000,
 REFRACTED_HANDLING = ("ends", "drop", "observed")
 
 
-def refracted_as(rlff: RLFFLike, central: PinholeView, how: str) -> RLFFLike:
-    """How refracted RLFFs (``rlff.refracted``) enter SfM.
+def _fields(rlff: RLFFLike, keep: np.ndarray | None = None) -> dict[str, np.ndarray]:
+    names = ("px", "py", "pz1", "pz2", "descriptors", "k", "l", "refracted")
+    out = {n: np.array(getattr(rlff, n)) for n in names if hasattr(rlff, n)}
+    return out if keep is None else {n: v[keep] for n, v in out.items()}
 
-    ``ends`` (the paper's method): both characteristic points (Pz1 and Pz2 ends). ``drop``:
-    left out. ``observed``: one point on the central-view ray through the pixel where the
-    feature is seen, at the mid depth (Pz1 + Pz2) / 2. The characteristic points are virtual
-    and move with the viewpoint; on our simulated sequences they cost pose accuracy (see the
-    README). Lambertian features are the same under all three.
+
+def _on_observed_ray(f: dict[str, np.ndarray], central: PinholeView, which: np.ndarray) -> None:
+    """Move features ``which`` onto the central-view ray through their pixel (k, l), at the
+    mid depth (Pz1 + Pz2) / 2, as one point (pz1 = pz2); in place."""
+    z = 0.5 * (f["pz1"] + f["pz2"]) - central.centre_m[2]
+    ray = np.linalg.inv(central.K) @ np.vstack([f["k"], f["l"], np.ones(len(z))])  # 0-based px
+    f["px"] = np.where(which, central.centre_m[0] + ray[0] * z, f["px"])
+    f["py"] = np.where(which, central.centre_m[1] + ray[1] * z, f["py"])
+    mid = z + central.centre_m[2]
+    f["pz1"] = np.where(which, mid, f["pz1"])
+    f["pz2"] = np.where(which, mid, f["pz2"])
+
+
+def refracted_as(rlff: RLFFLike, central: PinholeView, how: str) -> RLFFLike:
+    """The RLFF set as it enters SfM.
+
+    Lambertian RLFFs (``refracted`` False) become one point on the central-view ray through the
+    pixel where the feature is seen, at their depth: in the central view exactly the detected
+    keypoint (not a projection of the noisy depth estimate), one keypoint per feature (the fit
+    leaves Pz1 and Pz2 slightly apart; projected separately they were two keypoints with one
+    descriptor at two wrong pixels). Refracted RLFFs: ``ends`` (the paper's method) both
+    characteristic points (Pz1 and Pz2 ends); ``drop`` left out; ``observed`` one point on the
+    ray where seen, at the mid depth. Sets without ``refracted``, ``k``, ``l`` (e.g. synthetic
+    ones) are returned as they are.
     """
     if how not in REFRACTED_HANDLING:
         raise SfmFeatureError(f"refracted handling {how!r}: choose one of {REFRACTED_HANDLING}")
-    refracted = np.asarray(getattr(rlff, "refracted", np.zeros(len(rlff.px), bool)), bool)
-    if how == "ends" or not refracted.any():
+    if not all(hasattr(rlff, n) for n in ("refracted", "k", "l")):
         return rlff
-    keep = ~refracted if how == "drop" else np.ones(len(refracted), bool)
-    fields = {n: np.array(getattr(rlff, n))[keep] for n in ("px", "py", "pz1", "pz2",
-                                                            "descriptors")}
-    if how == "observed":
-        k, l = np.asarray(rlff.k, float), np.asarray(rlff.l, float)  # type: ignore[attr-defined]
-        z = 0.5 * (fields["pz1"] + fields["pz2"]) - central.centre_m[2]
-        ray = np.linalg.inv(central.K) @ np.vstack([k, l, np.ones(len(k))])  # 0-based px
-        fields["px"] = np.where(refracted, central.centre_m[0] + ray[0] * z, fields["px"])
-        fields["py"] = np.where(refracted, central.centre_m[1] + ray[1] * z, fields["py"])
-        mid = z + central.centre_m[2]
-        fields["pz1"] = np.where(refracted, mid, fields["pz1"])
-        fields["pz2"] = np.where(refracted, mid, fields["pz2"])
-    return SimpleNamespace(**fields)  # type: ignore[return-value]
+    refracted = np.asarray(rlff.refracted, bool)  # type: ignore[attr-defined]
+    f = _fields(rlff, ~refracted if how == "drop" else None)
+    r = f["refracted"].astype(bool)
+    _on_observed_ray(f, central, ~r | (r & (how == "observed")))
+    return SimpleNamespace(**f)  # type: ignore[return-value]
+
+
+def hybrid_view_features(lf: LightField, rlff: RLFFLike, central: PinholeView,
+                         refracted: str = "drop", exclusion_frac: float = 0.05,
+                         max_sift_features: int = 8000,
+                         value_range: tuple[float, float] = LIGHTFIELD_RANGE) -> ViewFeatures:
+    """``rlff-hybrid``: SIFT of the central view where it is Lambertian, plus the refracted
+    RLFFs as ``refracted`` says (:func:`refracted_as`; ``drop`` = none).
+
+    SIFT keypoints closer than ``exclusion_frac`` x image width to a refracted RLFF are removed
+    (refraction covers regions, so SIFT points next to a refracted feature are refracted too).
+    """
+    sift = sift_view_features(lf.gray().view(*central.view_ji), max_sift_features,
+                              value_range=value_range)
+    is_refr = np.asarray(getattr(rlff, "refracted", np.zeros(len(rlff.px), bool)), bool)
+    keep = np.ones(sift.n, bool)
+    if is_refr.any() and sift.n and hasattr(rlff, "k"):
+        kl = np.column_stack([np.asarray(rlff.k)[is_refr],  # type: ignore[attr-defined]
+                              np.asarray(rlff.l)[is_refr]]) + 0.5  # type: ignore[attr-defined]
+        d2 = np.sum((sift.keypoints_px[:, None, :] - kl[None, :, :]) ** 2, axis=2)
+        keep = d2.min(axis=1) > (exclusion_frac * central.width_px) ** 2
+    parts = [ViewFeatures(sift.keypoints_px[keep], sift.descriptors[keep], sift.ends[keep],
+                          sift.source_index[keep])]
+    if refracted != "drop" and is_refr.any():
+        only = SimpleNamespace(**_fields(rlff, is_refr))
+        parts.append(rlff_view_features(refracted_as(only, central, refracted), central))
+    return ViewFeatures(np.vstack([p.keypoints_px for p in parts]),
+                        np.vstack([p.descriptors for p in parts]),
+                        np.concatenate([p.ends for p in parts]).astype(np.int8),
+                        np.concatenate([p.source_index for p in parts]))
 
 
 def frame_features(lf: LightField, method: str, rlff: RLFFLike | None = None,
                    stereo_half_offset_views: int | None = None,
-                   max_sift_features: int = 8000, refracted: str = "ends") -> FrameFeatures:
+                   max_sift_features: int = 8000, refracted: str = "ends",
+                   value_range: tuple[float, float] = LIGHTFIELD_RANGE) -> FrameFeatures:
     """Features of one capture for ``method`` in METHODS (``rlff`` needed for rlff-*);
-    ``refracted``: how refracted RLFFs enter (:func:`refracted_as`)."""
+    ``refracted``: how refracted RLFFs enter (:func:`refracted_as`); ``value_range``: the
+    range of ``lf.data`` that maps to black..white for SIFT (declared, never guessed).
+    Raises SfmFeatureError for an unknown method or a missing RLFF set."""
     if method not in METHODS:
         raise SfmFeatureError(f"unknown SfM method {method!r}; choose one of {METHODS}")
     central = central_camera(lf)
     cams: Sequence[PinholeView]
-    cams = (central,) if method.endswith("mono") else stereo_cameras(lf, stereo_half_offset_views)
-    if method.startswith("rlff"):
-        if rlff is None:
-            raise SfmFeatureError(f"method {method!r} needs the light field's RLFF set")
-        rlff = refracted_as(rlff, central, refracted)
-        views = tuple(rlff_view_features(rlff, c) for c in cams)
+    cams = (central,) if not method.endswith("stereo") else stereo_cameras(
+        lf, stereo_half_offset_views)
+    if method.startswith("rlff") and rlff is None:
+        raise SfmFeatureError(f"method {method!r} needs the light field's RLFF set")
+    if method == "rlff-hybrid":
+        views: tuple[ViewFeatures, ...] = (hybrid_view_features(
+            lf, rlff, central, refracted, max_sift_features=max_sift_features,  # type: ignore[arg-type]
+            value_range=value_range),)
+    elif method.startswith("rlff"):
+        moved = refracted_as(rlff, central, refracted)  # type: ignore[arg-type]
+        views = tuple(rlff_view_features(moved, c) for c in cams)
     else:
         g = lf.gray()
-        views = tuple(sift_view_features(g.view(*c.view_ji), max_sift_features) for c in cams)
+        views = tuple(sift_view_features(g.view(*c.view_ji), max_sift_features,
+                                         value_range=value_range) for c in cams)
     return FrameFeatures(method, views, tuple(cams), central)

@@ -38,7 +38,9 @@ class ViewStatus:
 
     ``n_inliers``: observations of the capture's images that see a 3-D point of the model;
     ``reprojection_error_px``: their mean reprojection error (nan if none);
-    ``elapsed_s``: wall time of the whole :meth:`IncrementalSfM.add_view` call.
+    ``elapsed_s``: wall time of the whole :meth:`IncrementalSfM.add_view` call;
+    ``mean_track_length``: mean number of images that see each of those 3-D points (nan if
+    none).
     """
 
     index: int
@@ -50,6 +52,15 @@ class ViewStatus:
     model_n_frames: int
     model_n_points3d: int
     elapsed_s: float
+    mean_track_length: float = float("nan")
+
+
+def image_track_lengths(rec: pycolmap.Reconstruction, image_id: int) -> np.ndarray:
+    """Track lengths of the 3-D points an image observes (empty if unregistered)."""
+    if not rec.exists_image(image_id) or not rec.image(image_id).has_pose:
+        return np.zeros(0)
+    return np.array([rec.point3D(p.point3D_id).track.length()
+                     for p in rec.image(image_id).points2D if p.has_point3D()], float)
 
 
 def image_observation_errors(rec: pycolmap.Reconstruction, image_id: int) -> np.ndarray:
@@ -171,6 +182,8 @@ class IncrementalSfM:
         errors = np.concatenate([image_observation_errors(rec, i) for i in frame.image_ids]) \
             if rec is not None else np.zeros(0)
         registered = rec is not None and frame_pose(rec, frame) is not None
+        tracks = np.concatenate([image_track_lengths(rec, i) for i in frame.image_ids]) \
+            if rec is not None else np.zeros(0)
         return ViewStatus(
             index=index, registered=registered, n_inliers=int(len(errors)),
             reprojection_error_px=float(errors.mean()) if len(errors) else float("nan"),
@@ -178,4 +191,5 @@ class IncrementalSfM:
             n_verified=sum(s.n_inliers for s in stats.values()),
             model_n_frames=0 if rec is None else int(rec.num_reg_frames()),
             model_n_points3d=0 if rec is None else int(rec.num_points3D()),
-            elapsed_s=elapsed_s)
+            elapsed_s=elapsed_s,
+            mean_track_length=float(tracks.mean()) if len(tracks) else float("nan"))

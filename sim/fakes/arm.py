@@ -4,7 +4,10 @@ It integrates each commanded linear move with a trapezoidal velocity profile on 
 clock, keeps its own controller clock, and enforces the real preconditions (no motion before
 ``connect``, workspace and speed limits, no motion while protectively stopped). Faults are
 injected by move number: a protective stop part-way through a move, a move that never
-finishes (timeout), or a dropped connection.
+finishes (timeout), a dropped connection, or ``pose_offset``: from that move on (until the next
+move) the arm reports a pose ``offset_m`` away from where the camera really is (a fault the
+quality check's geometric verdict must catch). ``camera_mount`` puts the simulated camera
+somewhere else in the flange than the configured ``tool_offset`` (a wrong tool offset).
 """
 
 from __future__ import annotations
@@ -30,9 +33,11 @@ class ArmFaultSpec(StrictModel):
     has been travelled."""
 
     at_move: int = Field(ge=0)
-    kind: Literal["protective_stop", "emergency_stop", "timeout", "disconnect"]
+    kind: Literal["protective_stop", "emergency_stop", "timeout", "disconnect", "pose_offset"]
     after_fraction: float = Field(0.5, ge=0, le=1)
     recoverable: bool = True
+    offset_m: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="pose_offset: reported minus true camera position, m")
 
 
 class SimArmSettings(ArmSettings):
@@ -45,6 +50,9 @@ class SimArmSettings(ArmSettings):
     controller_uptime_s: float = Field(3600.0, ge=0, description="controller clock at boot")
     seed: int = 0
     faults: list[ArmFaultSpec] = Field(default_factory=list)
+    camera_mount: PoseSpec | None = Field(
+        None, description="where the simulated camera really is in the flange frame "
+        "(None: at tool_offset); differing from tool_offset simulates a wrong tool offset")
 
 
 @dataclass
@@ -83,6 +91,10 @@ class FakeArm(Arm):
             np.mean([settings.workspace.min_m, settings.workspace.max_m], axis=0),
             rotvec_to_matrix([np.pi, 0.0, 0.0]))
         self._pose = home
+        self._report_offset_m = np.zeros(3)
+        # true camera = reported TCP @ tool_offset^-1 @ camera_mount
+        self._tcp_to_camera = self.tool_offset.inverse() @ settings.camera_mount.to_pose() \
+            if settings.camera_mount is not None else None
         self._motion: _Motion | None = None
         self._moves_sent = 0
         self._safety = "normal"
@@ -108,7 +120,10 @@ class FakeArm(Arm):
         actual = self._with_noise(target)
         dist_m, angle_rad = self._pose.distance_to(actual)
         duration = pose_move_s(dist_m, angle_rad, speed_m_s, acceleration_m_s2)
-        fault = next((f for f in self.settings.faults if f.at_move == self._moves_sent), None)
+        faults = [f for f in self.settings.faults if f.at_move == self._moves_sent]
+        fault = next((f for f in faults if f.kind != "pose_offset"), None)
+        offset = next((f.offset_m for f in faults if f.kind == "pose_offset"), (0.0, 0.0, 0.0))
+        self._report_offset_m = np.asarray(offset, float)
         start_ns = self.clock.monotonic_ns() + round(self.settings.command_latency_s * 1e9)
         self._motion = _Motion(self._pose, actual, start_ns, duration, dist_m, speed_m_s,
                               acceleration_m_s2, fault)
@@ -120,7 +135,7 @@ class FakeArm(Arm):
         moving = self._advance()
         now = self.clock.monotonic_ns()
         return ArmState(
-            pose=self._pose,
+            pose=Pose(self._pose.translation_m + self._report_offset_m, self._pose.rotation),
             controller_time_s=self.settings.controller_uptime_s + (now - self._boot_ns) / 1e9,
             host_monotonic_ns=now, host_wall_ns=self.clock.wall_ns(), moving=moving,
             robot_mode="running", safety_mode=self._safety)
@@ -182,7 +197,8 @@ class FakeArm(Arm):
 
     def _publish(self, pose: Pose) -> None:
         if self._rig is not None:
-            self._rig.camera_pose = pose
+            camera = pose if self._tcp_to_camera is None else pose @ self._tcp_to_camera
+            self._rig.camera_pose = camera  # type: ignore[attr-defined]
 
 
 @ARMS.register("sim", SimArmSettings)
