@@ -82,6 +82,9 @@ class QualitySection(StrictModel):
     max_reprojection_px: float = Field(
         2.0, gt=0, description="a capture fails when the mean reprojection error of its "
         "observations exceeds this")
+    geometry_min_registered: int = Field(
+        5, ge=3, description="on-line, captures registered before a capture's pose residual "
+        "is judged (the end-of-session verdict judges every capture)")
     sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0)
     sfm_init_min_num_inliers: int = Field(30, ge=5)
     sfm_abs_pose_min_num_inliers: int = Field(15, ge=5)

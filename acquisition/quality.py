@@ -265,7 +265,7 @@ class QualityChecker:
                             res.translation_mm, res.rotation_deg
                     v.passed, v.reason = judge_geometry(
                         v.registered, res, v.reprojection_error_px, self.limits,
-                        sum(p is not None for p in traj))
+                        sum(p is not None for p in traj), self.limits.online_min_registered)
                     v.failure = "" if v.passed else \
                         "geometry" if v.registered else "unregistered"
                 analysis.features = None  # free memory; the model holds what it needs
@@ -286,15 +286,16 @@ class QualityChecker:
         n_reg = sum(p is not None for p in traj)
         final: dict[int, CaptureVerdict] = {}
         for k, v in enumerate(in_model):
-            r, st = res[k], self.sfm.statuses[k]
-            passed, reason = judge_geometry(traj[k] is not None, r, st.reprojection_error_px,
+            r = res[k]
+            reprojection_px, track_length = self.sfm.frame_stats(k)
+            passed, reason = judge_geometry(traj[k] is not None, r, reprojection_px,
                                             self.limits, n_reg)
             final[id(v)] = CaptureVerdict(
                 v.analysis.pose_index, v.analysis.attempt, v.analysis.role,
                 traj[k] is not None, passed, reason,
                 math.nan if r is None else r.translation_mm,
                 math.nan if r is None else r.rotation_deg,
-                st.reprojection_error_px, st.mean_track_length)
+                reprojection_px, track_length)
         return session_verdict([final.get(id(v)) or CaptureVerdict(
             v.analysis.pose_index, v.analysis.attempt, v.analysis.role, False, False, v.reason)
             for v in everything])

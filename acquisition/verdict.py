@@ -32,12 +32,16 @@ class GeometryLimits:
     max_pose_residual_mm: float = 5.0
     max_pose_residual_deg: float = 2.0
     max_reprojection_px: float = 2.0
+    #: on-line, registered captures needed before a capture's residual is judged (the first
+    #: models of a short, straight path are often still ambiguous; the end-of-session verdict
+    #: judges every capture from MIN_REGISTERED on)
+    online_min_registered: int = 5
 
     @staticmethod
     def of(q: Any) -> GeometryLimits:
-        """From a config section with the three ``max_*`` fields (QualitySection)."""
+        """From a config section with the ``max_*`` fields (QualitySection)."""
         return GeometryLimits(q.max_pose_residual_mm, q.max_pose_residual_deg,
-                              q.max_reprojection_px)
+                              q.max_reprojection_px, q.geometry_min_registered)
 
 
 def within(value: float, limit: float) -> bool:
@@ -46,17 +50,19 @@ def within(value: float, limit: float) -> bool:
 
 
 def judge_geometry(registered: bool, residual: PoseResidual | None, reprojection_px: float,
-                   limits: GeometryLimits, n_registered: int) -> tuple[bool, str]:
+                   limits: GeometryLimits, n_registered: int,
+                   min_registered: int = MIN_REGISTERED) -> tuple[bool, str]:
     """(passed, reason) of one capture that reached SfM; the reason names the failed limit.
 
-    ``residual`` None with ``n_registered`` < MIN_REGISTERED: not determined yet (passes for
-    now, judged again at the end of the session); None otherwise fails.
+    With fewer than ``min_registered`` captures registered the pose is not judged yet (a
+    registered capture passes for now; the end-of-session verdict judges it again); a
+    residual that is still undetermined after that fails.
     """
     if not registered:
         return False, "not registered in the SfM model"
+    if n_registered < max(min_registered, MIN_REGISTERED):
+        return True, f"ok (pose not judged yet: {n_registered} registered)"
     if residual is None:
-        if n_registered < MIN_REGISTERED:
-            return True, "ok"
         return False, "pose residual undetermined (degenerate alignment)"
     t, r = residual.translation_mm, residual.rotation_deg
     if not within(t, limits.max_pose_residual_mm):

@@ -137,6 +137,18 @@ class IncrementalSfM:
             return None
         return frame_pose(self.reconstruction, self.db.frames[frame_index])
 
+    def frame_stats(self, frame_index: int) -> tuple[float, float]:
+        """(mean reprojection error px, mean track length) of a capture's observations in the
+        current model; nan when it is not registered."""
+        rec = self.reconstruction
+        if rec is None:
+            return float("nan"), float("nan")
+        ids = self.db.frames[frame_index].image_ids
+        err = np.concatenate([image_observation_errors(rec, i) for i in ids])
+        tracks = np.concatenate([image_track_lengths(rec, i) for i in ids])
+        return (float(err.mean()) if len(err) else float("nan"),
+                float(tracks.mean()) if len(tracks) else float("nan"))
+
     def close(self) -> None:
         self.db.close()
         if self._tmp is not None:
