@@ -76,14 +76,24 @@ def replay_config(make_sim_config, tmp_path: Path, pictures: dict, order: list[s
         scene=SCENE,
         quality={"enabled": True, "method": "rlff-mono", "max_wait_s": 60.0,
                  "min_features": 20, "calibration_archive": str(pictures["caldata"]),
-                 **quality})
+                 # these tests are about the picture checks and the closed loop on this tiny
+                 # sensor; the pose limits of the geometric verdict are tested in
+                 # test_quality_geometry.py, on a scene where SfM is accurate
+                 "max_pose_residual_mm": 1000.0, "max_pose_residual_deg": 180.0,
+                 "max_reprojection_px": 100.0, **quality})
 
 
 def run(config) -> sf.SessionContents:
+    """The session; ``quality`` holds the per-capture statuses, ``final`` the session verdict
+    (the last /quality/status message)."""
     outcome = run_session(config, runtime=SessionRuntime(
         clock=ManualClock(), quality=quality_plan_for(config)))
     contents = sf.read_session(outcome.path)
     contents.result = outcome.result  # type: ignore[attr-defined]
+    final = [q for q in contents.quality if q.get("final")]
+    assert len(final) == 1 and contents.quality[-1] is final[0]
+    contents.final = final[0]  # type: ignore[attr-defined]
+    contents.quality = [q for q in contents.quality if not q.get("final")]
     return contents
 
 
@@ -92,10 +102,14 @@ def test_online_check_publishes_status_per_capture(make_sim_config, tmp_path, pi
     s = run(config)
     assert s.result.status == "complete", s.result.message  # type: ignore[attr-defined]
     assert [(q["pose_index"], q["attempt"]) for q in s.quality] == [(n, 1) for n in range(5)]
-    assert all(q["passed"] and q["n_rlff"] >= 20 for q in s.quality)
+    assert all(q["n_rlff"] >= 20 for q in s.quality)
+    assert all(q["passed"] == q["registered"] for q in s.quality)  # unregistered = failed
     assert all(0 <= q["refracted_fraction"] <= 1 and q["queue_length"] >= 0
                and q["lag_s"] > 0 for q in s.quality)
     assert not s.quality[0]["registered"]  # one view cannot make a model
+    assert s.quality[0]["reason"] == "not registered in the SfM model"
+    assert s.final["session_verdict"] == "good"  # type: ignore[attr-defined]
+    assert [c["pose_index"] for c in s.final["captures"]] == list(range(5))  # type: ignore
     assert all(q["registered"] for q in s.quality[2:])
     last = s.quality[-1]
     assert last["model_n_frames"] == 5 and 0 < last["reprojection_error_px"] < 2.0
@@ -118,7 +132,10 @@ def test_saturated_capture_is_recaptured_with_shorter_shutter(make_sim_config, t
     assert redo.event["exposure"]["shutter_s"] == pytest.approx(
         config.camera.exposure.shutter_s * config.quality.recapture_exposure_scale)
     good = next(q for q in s.quality if q["pose_index"] == 1 and q["attempt"] == 2)
-    assert good["passed"]
+    assert not good["reason"].startswith("saturated")  # on-line it may wait for a model
+    final = next(c for c in s.final["captures"]  # type: ignore[attr-defined]
+                 if c["pose_index"] == 1 and c["attempt"] == 2)
+    assert final["passed"] and final["registered"]
 
 
 def test_unregistered_view_gets_an_intermediate_pose(make_sim_config, tmp_path, pictures):
@@ -126,7 +143,8 @@ def test_unregistered_view_gets_an_intermediate_pose(make_sim_config, tmp_path, 
     config = replay_config(make_sim_config, tmp_path, pictures, order)
     s = run(config)
     far = next(q for q in s.quality if q["pose_index"] == 3 and q["attempt"] == 1)
-    assert far["passed"] and not far["registered"]
+    assert not far["passed"] and not far["registered"]
+    assert far["reason"] == "not registered in the SfM model"
     inserts = [d for d in s.decisions if d["action"] == "insert"]
     assert len(inserts) == 1 and "did not register" in inserts[0]["reason"]
     inserted = next(c for c in s.captures if c.event.get("role") == "inserted")
