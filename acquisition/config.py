@@ -75,10 +75,11 @@ class QualitySection(StrictModel):
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")
     max_pose_residual_mm: float = Field(
-        5.0, gt=0, description="geometric verdict: a registered capture fails when its SfM "
-        "camera centre, Sim3-fitted to the arm's, is farther than this from the arm's")
+        5.0, gt=0, description="geometric verdict: a registered capture fails when its "
+        "motion to its registered neighbours (SfM, Sim3-fitted to the arm) differs from the "
+        "arm's by more than this")
     max_pose_residual_deg: float = Field(
-        2.0, gt=0, description="same, for the camera orientation")
+        3.0, gt=0, description="same, for the angle between its SfM and arm orientations")
     max_reprojection_px: float = Field(
         2.0, gt=0, description="a capture fails when the mean reprojection error of its "
         "observations exceeds this")

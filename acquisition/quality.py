@@ -295,6 +295,7 @@ class QualityChecker:
                 traj[k] is not None, passed, reason,
                 math.nan if r is None else r.translation_mm,
                 math.nan if r is None else r.rotation_deg,
+                math.nan if r is None else r.position_mm,
                 reprojection_px, track_length)
         return session_verdict([final.get(id(v)) or CaptureVerdict(
             v.analysis.pose_index, v.analysis.attempt, v.analysis.role, False, False, v.reason)

@@ -3,7 +3,9 @@
 Every registered capture's SfM pose is brought to metres and into the arm's base frame by a
 Sim3 fitted over the registered captures (:func:`rlff.metrics.pose_residuals`: centres and
 orientations, robust to single bad captures) and compared with the arm's camera pose (the
-flange pose through the camera-in-flange ``tool_offset``). A capture passes only if it is
+flange pose through the camera-in-flange ``tool_offset``): its motion to its registered
+neighbours against the arm's (translation residual, mm) and its orientation (rotation
+residual, deg). A capture passes only if it is
 registered, its translation and rotation residuals are within ``quality.max_pose_residual_mm``
 / ``quality.max_pose_residual_deg`` and the mean reprojection error of its observations within
 ``quality.max_reprojection_px``; an unregistered capture has failed. Limits fail closed: NaN is
@@ -30,7 +32,7 @@ class GeometryLimits:
     """Limits of the geometric verdict (``quality.max_pose_residual_mm`` etc.)."""
 
     max_pose_residual_mm: float = 5.0
-    max_pose_residual_deg: float = 2.0
+    max_pose_residual_deg: float = 3.0
     max_reprojection_px: float = 2.0
     #: on-line, registered captures needed before a capture's residual is judged (the first
     #: models of a short, straight path are often still ambiguous; the end-of-session verdict
@@ -67,7 +69,7 @@ def judge_geometry(registered: bool, residual: PoseResidual | None, reprojection
     t, r = residual.translation_mm, residual.rotation_deg
     if not within(t, limits.max_pose_residual_mm):
         return False, (f"pose residual {t:.1f} mm > {limits.max_pose_residual_mm:g} mm "
-                       "(SfM pose vs arm pose after Sim3)")
+                       "(SfM motion vs arm motion to its neighbours, after Sim3)")
     if not within(r, limits.max_pose_residual_deg):
         return False, (f"pose residual {r:.2f} deg > {limits.max_pose_residual_deg:g} deg "
                        "(SfM orientation vs arm after Sim3)")
@@ -98,6 +100,7 @@ class CaptureVerdict:
     reason: str
     residual_mm: float = math.nan
     residual_deg: float = math.nan
+    position_mm: float = math.nan
     reprojection_px: float = math.nan
     track_length: float = math.nan
 

@@ -1,12 +1,17 @@
-"""SfM benchmark: synthetic batch vs incremental timing, and SimWorld methods comparison.
+"""SfM methods on simulated refractive sequences, mean +- sd over seeds (issue 11).
 
-Run: ``python benchmarks/bench_sfm.py [--sim] [--views N]``. Prints convergence, trajectory
-error (mm / deg, after Sim3 to the reference poses), match metrics and wall times.
+Run: ``python benchmarks/bench_sfm.py [--seeds 3] [--families demo half full] [--motions
+sideways approach] [--captures 8]`` (minutes). Each sequence is rendered through the lenslet
+sensor model of ``configs/sim_demo.yaml``, decoded, RLFF-extracted once, and reconstructed by
+every method; seed k sets both the sensor noise and the mapper / RANSAC seed. Prints per
+family and method: convergence rate (all captures registered), mean +- sd of the relative
+trajectory error (mm per step, Sim3-aligned to the arm; converged runs), refracted share.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -14,72 +19,95 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
 
+from rlff.features import extract_rlff  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
-from rlff.metrics import scene_metrics, trajectory_error  # noqa: E402
-from rlff.sfm import IncrementalSfM, SfmOptions, frame_features, reconstruct  # noqa: E402
+from rlff.lytro.calibration import CalibrationStore  # noqa: E402
+from rlff.lytro.decode import decode_lfr  # noqa: E402
+from rlff.metrics import running_trajectory_error, scene_metrics  # noqa: E402
+from rlff.sfm import SfmOptions, frame_features, reconstruct  # noqa: E402
+
+DEMO_LENSLET = {"width_px": 1932, "height_px": 1344, "focal_length_m": 3.75e-3}
+FAMILIES = {  # refractive objects; the table (textured plane at z = 0) is always there
+    "demo": [{"kind": "toric_lens"}],  # the demo's lens (scene defaults)
+    "half": [{"kind": "toric_lens", "center_m": [0.55, 0.0, 0.45], "aperture_radius_m": 0.15,
+              "f1_m": 0.8, "f2_m": 1.6, "axis_deg": 30.0}],
+    "full": [{"kind": "toric_lens", "center_m": [0.4, 0.0, 0.45], "aperture_radius_m": 0.3,
+              "f1_m": 0.8, "f2_m": 1.6, "axis_deg": 30.0}],
+}
+METHODS = [("sift-mono", "ends"), ("sift-stereo", "ends"), ("rlff-mono", "ends"),
+           ("rlff-stereo", "ends"), ("rlff-mono", "drop"), ("rlff-hybrid", "drop")]
 
 
-def _report(name: str, result, poses: list[Pose], elapsed_s: float) -> None:
-    m = scene_metrics(result)
-    try:
-        t_mm, r_deg = trajectory_error(result.trajectory(), poses)
-    except ValueError as exc:
-        t_mm = r_deg = float("nan")
-        print(f"  ({name}: no trajectory error: {exc})")
-    print(f"{name:22s} converged={m.converged!s:5s} reg={m.n_registered}/{m.n_images} "
-          f"feat/img={m.features_per_image:7.1f} inl/img={m.inliers_per_image:7.1f} "
-          f"prec={m.precision:5.3f} pts={m.n_points3d:6.0f} track={m.track_length:5.2f} "
-          f"err={t_mm:7.3f} mm {r_deg:6.3f} deg  time={elapsed_s:6.2f} s")
+def arm_poses(motion: str, n: int) -> list[Pose]:
+    f = np.linspace(0.0, 1.0, n)
+    if motion == "sideways":
+        xyz = [(0.4, -0.06 + 0.12 * t, 0.6) for t in f]
+    else:  # approach
+        xyz = [(0.4, 0.01, 0.64 - 0.1 * t) for t in f]
+    return [Pose.from_rotvec(*p, math.pi, 0.0, 0.0) for p in xyz]
 
 
-def synthetic(n_views: int) -> None:
-    from test_sfm import Scene, make_lf, translating_poses  # synthetic helpers
-
-    lf, scene, poses = make_lf(), Scene(n_points=600), translating_poses(n_views)
-    frames = [frame_features(lf, "rlff-mono", scene.rlff(p)) for p in poses]
-    t0 = time.perf_counter()
-    result = reconstruct(frames, SfmOptions(seed=0))
-    _report("synthetic batch", result, poses, time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    with IncrementalSfM(SfmOptions(seed=0, init_min_tri_angle_deg=4.0)) as sfm:
-        per_view = [sfm.add_view(f, p).elapsed_s for f, p in zip(frames, poses, strict=True)]
-        _report("synthetic incremental", sfm.result(), poses, time.perf_counter() - t0)
-    print(f"  per-view add_view time: mean {1000 * np.mean(per_view):.1f} ms, "
-          f"max {1000 * np.max(per_view):.1f} ms, last {1000 * per_view[-1]:.1f} ms")
-
-
-def simworld(n_views: int) -> None:
-    from rlff.features import extract_rlff
+def sequence(family: str, motion: str, n: int, seed: int) -> dict[str, tuple[bool, float]]:
     from sim.world.scene import SceneSettings
     from sim.world.simworld import SimWorld
 
-    settings = SceneSettings()
-    world = SimWorld(settings)
-    nom = settings.nominal_camera
-    base = Pose.from_rotvec(*nom.xyz_m, *nom.rotvec_rad)
-    poses = [base @ Pose(np.array([0.03 * np.cos(a), 0.03 * np.sin(a), 0.0]), np.eye(3))
-             for a in np.linspace(0, 1.5 * np.pi, n_views)]
-    t0 = time.perf_counter()
-    lfs = [world.render_lightfield(p) for p in poses]
-    print(f"render {len(lfs)} LFs {lfs[0].data.shape}: {time.perf_counter() - t0:.1f} s")
-    t0 = time.perf_counter()
+    scene = SceneSettings.model_validate({"seed": 7, "refractive_objects": FAMILIES[family],
+                                          "lenslet": DEMO_LENSLET})
+    world = SimWorld(scene)
+    store = CalibrationStore(world.calibration_archive())
+    arm = arm_poses(motion, n)
+    # the sensor noise is drawn from (scene seed, frame index): seed k -> frames 1000 k + i
+    lfs = [decode_lfr(world.capture_lfr(p, frame_index=1000 * seed + k), store)
+           for k, p in enumerate(arm)]
     rlffs = [extract_rlff(lf, "fast") for lf in lfs]
-    print(f"RLFF extraction: {time.perf_counter() - t0:.1f} s, {[len(r) for r in rlffs]}")
-    opts = SfmOptions(seed=0, init_min_tri_angle_deg=2.0)
-    for method in ("sift-mono", "sift-stereo", "rlff-mono", "rlff-stereo"):
-        frames = [frame_features(lf, method, r) for lf, r in zip(lfs, rlffs, strict=True)]
-        t0 = time.perf_counter()
-        result = reconstruct(frames, opts)
-        _report(f"sim {method}", result, poses, time.perf_counter() - t0)
+    refr = float(np.mean([np.mean(r.refracted) for r in rlffs]))
+    opts = SfmOptions(seed=seed, init_min_tri_angle_deg=2.0, init_min_num_inliers=30,
+                      abs_pose_min_num_inliers=15, min_num_inliers=15)
+    out: dict[str, tuple[bool, float]] = {"_refracted": (True, refr)}
+    for method, refracted in METHODS:
+        frames = [frame_features(lf, method, r, refracted=refracted)
+                  for lf, r in zip(lfs, rlffs, strict=True)]
+        res = reconstruct(frames, opts)
+        err = running_trajectory_error(res.trajectory(), arm)
+        out[f"{method}/{refracted}"] = (scene_metrics(res).converged,
+                                         err[0] if err else math.nan)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--captures", type=int, default=8)
+    ap.add_argument("--families", nargs="+", default=list(FAMILIES))
+    ap.add_argument("--motions", nargs="+", default=["sideways", "approach"])
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    for fam in args.families:
+        rows: dict[str, list[tuple[bool, float]]] = {}
+        for motion in args.motions:
+            for seed in range(args.seeds):
+                r = sequence(fam, motion, args.captures, seed)
+                for k, v in r.items():
+                    rows.setdefault(k, []).append(v)
+                print(f"  {fam} {motion} seed {seed}: refracted {100 * r['_refracted'][1]:.0f}% "
+                      + " ".join(f"{k}={'ok' if c else '--'}{e:.2f}" for k, (c, e) in r.items()
+                                 if not k.startswith("_")), flush=True)
+        refr = rows.pop("_refracted")
+        base = rows["sift-mono/ends"]
+        base_err = np.nanmean([e for c, e in base if c]) if any(c for c, _ in base) else math.nan
+        print(f"\n{fam}: refracted share {100 * np.mean([e for _, e in refr]):.0f}% "
+              f"({len(refr)} runs)\n  method              converged   error mm (mean +- sd)"
+              "  vs sift-mono")
+        for k, v in rows.items():
+            errs = [e for c, e in v if c and math.isfinite(e)]
+            m = float(np.mean(errs)) if errs else math.nan
+            sd = float(np.std(errs, ddof=1)) if len(errs) > 1 else math.nan
+            print(f"  {k:18s} {sum(c for c, _ in v):2d}/{len(v):2d}   {m:7.2f} +- {sd:5.2f}"
+                  f"        {m / base_err:5.2f}x")
+        print(flush=True)
+    print(f"total {time.perf_counter() - t0:.0f} s")
 
 
 if __name__ == "__main__":
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--views", type=int, default=8)
-    ap.add_argument("--sim", action="store_true", help="also run SimWorld renders")
-    args = ap.parse_args()
-    synthetic(args.views)
-    if args.sim:
-        simworld(args.views)
+    main()

@@ -44,6 +44,12 @@ trajectory:
 
 scene:
   seed: 7                      # defaults: textured table at z = 0 and a toric lens
+  lenslet:                     # a 1/4-size Illum sensor (the built-in default is 1/6): at 1/6 the
+    width_px: 1932             # main-lens aperture is so small (~0.3 px of disparity across the
+    height_px: 1344            # views at 0.6 m) that RLFF depths are noise and the refracted /
+    focal_length_m: 3.75e-3    # Lambertian decision is unreliable
 
 quality:
-  enabled: false
+  enabled: true                # the on-line check; its verdict ends the run
+  method: rlff-hybrid          # SIFT where the view is Lambertian, RLFF finds where it is not
+  rlff_refracted: drop

@@ -255,12 +255,21 @@ def hand_eye(base_from_gripper: Sequence[Pose], world_from_camera: Sequence[Pose
 # ---- per-capture pose residuals against the arm (the quality check's geometric verdict) -----
 @dataclass(frozen=True)
 class PoseResidual:
-    """A registered capture's SfM pose, brought into the reference (arm) frame by a Sim3, against
-    the reference pose: ``translation_mm`` between the camera centres, ``rotation_deg`` between
-    the orientations. ``inlier``: the capture was part of the set the Sim3 was fitted on."""
+    """A registered capture's SfM pose, brought into the reference (arm) frame by a Sim3,
+    against the reference pose.
+
+    ``translation_mm``: its motion relative to its registered neighbours (the two previous and
+    two next registered captures): the distance between the SfM displacement to a neighbour
+    and the arm's, the smallest over them (so one bad capture does not fail its neighbours).
+    ``rotation_deg``: angle between its SfM and arm orientations.
+    ``position_mm``: distance between the camera centres (absolute; grows with slow drift along
+    a long path, so it is reported, not judged). ``inlier``: part of the set the Sim3 was
+    fitted on.
+    """
 
     translation_mm: float
     rotation_deg: float
+    position_mm: float = math.nan
     inlier: bool = True
 
 
@@ -296,11 +305,20 @@ def fit_pose_sim3(estimated: Sequence[Pose], reference: Sequence[Pose],
     return umeyama(np.vstack(pts_s), np.vstack(pts_d))
 
 
-def _residual(sim3: Sim3, est: Pose, ref: Pose, inlier: bool) -> PoseResidual:
-    aligned = sim3.apply_pose(est)
-    return PoseResidual(
-        1000.0 * float(np.linalg.norm(aligned.translation_m - ref.translation_m)),
-        float(np.degrees(rotation_angle_rad(aligned.rotation.T @ ref.rotation))), inlier)
+def _residuals(sim3: Sim3, estimated: Sequence[Pose | None], reference: Sequence[Pose],
+               idx: list[int], inliers: set[int]) -> dict[int, PoseResidual]:
+    aligned = {i: sim3.apply_pose(estimated[i]) for i in idx}  # type: ignore[arg-type]
+    out = {}
+    for n, i in enumerate(idx):
+        a, ref = aligned[i], reference[i]
+        moves = [1000.0 * float(np.linalg.norm(
+            (a.translation_m - aligned[j].translation_m)
+            - (ref.translation_m - reference[j].translation_m)))
+            for j in idx[max(0, n - 2):n] + idx[n + 1:n + 3]]
+        out[i] = PoseResidual(
+            min(moves), float(np.degrees(rotation_angle_rad(a.rotation.T @ ref.rotation))),
+            1000.0 * float(np.linalg.norm(a.translation_m - ref.translation_m)), i in inliers)
+    return out
 
 
 def pose_residuals(estimated: Sequence[Pose | None], reference: Sequence[Pose],
@@ -312,9 +330,10 @@ def pose_residuals(estimated: Sequence[Pose | None], reference: Sequence[Pose],
     the arm's camera pose. The Sim3 (:func:`fit_pose_sim3`) is fitted on the registered
     captures; while the worst inlier's residual exceeds ``outlier_mm`` or ``outlier_deg`` and
     more than ``min_registered`` inliers remain, that capture is taken out and the Sim3
-    refitted, so one bad capture does not spread its error over the good ones. Returns one
-    entry per capture: None where unregistered, or for every capture while fewer than
-    ``min_registered`` are registered (the geometry is not determined yet).
+    refitted, so one bad capture does not spread its error over the good ones (its neighbours'
+    motion residuals still include it). Returns one :class:`PoseResidual` per capture: None
+    where unregistered, or for every capture while fewer than ``min_registered`` are
+    registered (the geometry is not determined yet).
     """
     if len(estimated) != len(reference):
         raise ValueError("estimated and reference trajectories differ in length")
@@ -323,14 +342,15 @@ def pose_residuals(estimated: Sequence[Pose | None], reference: Sequence[Pose],
     if len(idx) < max(2, min_registered):
         return out
     inliers = list(idx)
+    res: dict[int, PoseResidual] = {}
     while True:
         try:
             sim3 = fit_pose_sim3([estimated[i] for i in inliers],  # type: ignore[misc]
                                  [reference[i] for i in inliers])
         except DegenerateAlignmentError:
             return out
-        res = {i: _residual(sim3, estimated[i], reference[i], True)  # type: ignore[arg-type]
-               for i in inliers}
+        res = _residuals(sim3, estimated, reference, idx, set(inliers))
+        # the worst inlier by its own error: orientation, and position for the Sim3 fit
         worst = max(inliers, key=lambda i: max(res[i].translation_mm / outlier_mm,
                                                res[i].rotation_deg / outlier_deg))
         bad = res[worst].translation_mm > outlier_mm or res[worst].rotation_deg > outlier_deg
@@ -338,6 +358,5 @@ def pose_residuals(estimated: Sequence[Pose | None], reference: Sequence[Pose],
             break
         inliers.remove(worst)
     for i in idx:
-        out[i] = res[i] if i in res else _residual(
-            sim3, estimated[i], reference[i], False)  # type: ignore[arg-type]
+        out[i] = res[i]
     return out

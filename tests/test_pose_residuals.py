@@ -37,10 +37,13 @@ def test_a_pose_reported_10_mm_away_is_the_outlier() -> None:
     res = pose_residuals(sfm, reported, outlier_mm=3.0, outlier_deg=1.0)
     assert res[3] is not None and not res[3].inlier
     assert res[3].translation_mm == pytest.approx(10.0, abs=0.5)
-    assert max(r.translation_mm for k, r in enumerate(res) if k != 3 and r) < 0.5
-    # without the robust step the fault spreads over the good captures
+    assert res[3].position_mm == pytest.approx(10.0, abs=0.5)
+    others = [r for k, r in enumerate(res) if k != 3 and r]
+    assert max(r.translation_mm for r in others) < 0.5  # neighbours keep one good neighbour
+    assert max(r.position_mm for r in others) < 0.5
+    # without the robust step the fault shifts the fit and every position with it
     plain = pose_residuals(sfm, reported)
-    assert max(r.translation_mm for k, r in enumerate(plain) if k != 3 and r) > 0.5
+    assert max(r.position_mm for k, r in enumerate(plain) if k != 3 and r) > 0.5
 
 
 def test_a_wrong_camera_rotation_shows_as_a_rotation_residual() -> None:

@@ -294,12 +294,16 @@ def refracted_as(rlff: RLFFLike, central: PinholeView, how: str) -> RLFFLike:
 def hybrid_view_features(lf: LightField, rlff: RLFFLike, central: PinholeView,
                          refracted: str = "drop", exclusion_frac: float = 0.05,
                          max_sift_features: int = 8000,
-                         value_range: tuple[float, float] = LIGHTFIELD_RANGE) -> ViewFeatures:
+                         value_range: tuple[float, float] = LIGHTFIELD_RANGE,
+                         min_lambertian_fraction: float = 0.25) -> ViewFeatures:
     """``rlff-hybrid``: SIFT of the central view where it is Lambertian, plus the refracted
     RLFFs as ``refracted`` says (:func:`refracted_as`; ``drop`` = none).
 
     SIFT keypoints closer than ``exclusion_frac`` x image width to a refracted RLFF are removed
-    (refraction covers regions, so SIFT points next to a refracted feature are refracted too).
+    (refraction covers regions, so SIFT points next to a refracted feature are refracted too)
+    -- unless fewer than ``min_lambertian_fraction`` of them would remain: then the refractor
+    covers (nearly) the whole view, acts like part of the camera's optics, and all SIFT
+    keypoints are kept (a mostly refracted view has too little else to register on).
     """
     sift = sift_view_features(lf.gray().view(*central.view_ji), max_sift_features,
                               value_range=value_range)
@@ -310,6 +314,8 @@ def hybrid_view_features(lf: LightField, rlff: RLFFLike, central: PinholeView,
                               np.asarray(rlff.l)[is_refr]]) + 0.5  # type: ignore[attr-defined]
         d2 = np.sum((sift.keypoints_px[:, None, :] - kl[None, :, :]) ** 2, axis=2)
         keep = d2.min(axis=1) > (exclusion_frac * central.width_px) ** 2
+        if np.count_nonzero(keep) < min_lambertian_fraction * sift.n:
+            keep = np.ones(sift.n, bool)
     parts = [ViewFeatures(sift.keypoints_px[keep], sift.descriptors[keep], sift.ends[keep],
                           sift.source_index[keep])]
     if refracted != "drop" and is_refr.any():
