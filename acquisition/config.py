@@ -51,11 +51,15 @@ class QualitySection(StrictModel):
 
     enabled: bool = False
     method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo",
-                    "rlff-hybrid"] = "rlff-mono"
+                    "rlff-hybrid"] = Field(
+        "rlff-hybrid", description="SfM features: rlff-hybrid = SIFT where the view is "
+        "Lambertian, RLFF to find where it is refracted (best in benchmarks/bench_sfm.py); "
+        "the paper's rlff-mono, rlff-stereo, sift-mono, sift-stereo")
     rlff_mode: Literal["fast", "paper"] = "fast"
     rlff_refracted: Literal["ends", "drop", "observed"] = Field(
-        "ends", description="refracted RLFFs in SfM: ends = both characteristic points "
-        "(the paper), drop, or observed = one point where the feature is seen")
+        "drop", description="refracted RLFFs in SfM: drop = left out (best in "
+        "benchmarks/bench_sfm.py), ends = both characteristic points (the paper), or "
+        "observed = one point where the feature is seen")
     min_features: int = Field(30, ge=0)
     max_saturated_fraction: float = Field(0.05, ge=0, le=1)
     recapture_on_fail: bool = True

@@ -26,8 +26,14 @@ def fake_check(name: str = "s1") -> SessionCheck:
         est = [None if (k == 1 and n == 4) else [x, y + 0.001 * k, z] for n, (x, y, z)
                in enumerate(arm)]
         err = [math.nan if p is None else 1.0 * k for p in est]
+        verdicts = [{"pose_index": n, "attempt": 1, "role": "planned",
+                     "registered": p is not None, "passed": p is not None and n != 2,
+                     "reason": "ok" if n != 2 else "pose residual 9.0 mm > 5 mm",
+                     "residual_mm": 9.0 if n == 2 else 0.5, "residual_deg": 0.2}
+                    for n, p in enumerate(est)]
         methods.append(MethodResult(method, k == 0, 5, 5 - k, 120.0, 0.9, 0.5, 60.0, 3.0,
-                                    0.5 + k, 0.1, [p is not None for p in est], est, err))
+                                    0.5 + k, 0.1, [p is not None for p in est], est, err,
+                                    0.05, "3/3", "session verdict: BAD", verdicts))
     return SessionCheck(name, arm, [0.0, 0.1, 0.2, 0.3, 0.4], methods)
 
 
@@ -38,8 +44,17 @@ def test_report_writes_tables_plots_and_html(tmp_path: Path) -> None:
     assert len(rows) == 4 and tuple(rows[0]) == COLUMNS
     assert rows[1]["method"] == "sift-mono" and rows[1]["n_registered"] == "4"
     md = (out / "metrics.md").read_text().splitlines()
-    assert md[0].startswith("| session | method") and len(md) == 2 + 4
-    for png in ("cumulative_histogram.png", "trajectory_a.png", "trajectory_b.png"):
+    table = md[md.index("## Tables I and II") + 2:]
+    assert table[0].startswith("| session | method") and table[6] == ""
+    assert "trajectory_error_sd_mm" in table[0] and "| 3/3 | session verdict: BAD |" in table[2]
+    assert "## Definitions" in md and any(line.startswith("- per capture") for line in md)
+    verdicts = list(csv.DictReader((out / "verdicts.csv").open()))
+    assert len(verdicts) == 2 * 2 * 5
+    bad = [v for v in verdicts if v["passed"] == "False"]
+    assert {v["pose_index"] for v in bad} == {"2", "4"}  # a residual, and unregistered
+    assert "pose residual 9.0 mm" in page.read_text()
+    for png in ("cumulative_histogram.png", "trajectory_a.png", "trajectory_b.png",
+                "residuals_a.png"):
         data = (out / png).read_bytes()
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
         assert png in page.read_text()

@@ -21,8 +21,11 @@ def add_parser(sub: Any) -> None:
     p.add_argument("sessions", type=Path, help="a session .mcap or a folder of them")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     p.add_argument("--rlff-mode", choices=["fast", "paper"], default="fast")
-    p.add_argument("--refracted", choices=["ends", "drop", "observed"], default="ends",
-                   help="how refracted RLFFs enter SfM (ends: the paper's method)")
+    p.add_argument("--refracted", choices=["ends", "drop", "observed"], default=None,
+                   help="how refracted RLFFs enter SfM (ends: the paper's method; default: "
+                   "as the session's on-line check, quality.rlff_refracted)")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="mapper / RANSAC seeds per method (figures are mean +- sd)")
     p.add_argument("--out", type=Path, help="report folder (default: <session>_check)")
 
 
@@ -57,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
         console.print(f"checking {f.name} ({', '.join(args.methods)}) ...")
         try:
             checks.append(check_session(f, tuple(args.methods), args.rlff_mode,
-                                        refracted=args.refracted))
+                                        refracted=args.refracted, seeds=args.seeds))
         except CheckError as e:
             console.print(f"[red]skipped[/]: {e}")
     if not checks:
@@ -65,5 +68,10 @@ def run(args: argparse.Namespace) -> int:
         return 4
     page = write_report(checks, out)
     print(markdown_table(table_rows(checks)))
+    for c in checks:
+        if c.online_verdict:
+            print(f"{c.name}: on-line check {c.online_verdict}")
+        for m in c.methods:
+            print(f"{c.name} {m.method}: {m.verdict}")
     console.print(f"report: [bold]{page}[/]")
     return 0
