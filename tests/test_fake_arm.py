@@ -11,7 +11,7 @@ from drivers.clock import ManualClock
 from drivers.errors import ArmDisconnected, ArmFault, ArmTimeout
 from drivers.motion import move_duration_s
 from drivers.registry import ARMS, BuildContext
-from rlff.geometry import Pose
+from rlff.geometry import Pose, rotation_angle_rad
 
 
 def _arm(make_sim_config, clock, **arm):
@@ -99,3 +99,41 @@ def test_position_noise_is_seeded_repeatability(make_sim_config):
             errors.append(arm.move_to(target).pose.translation_m - target.translation_m)
     np.testing.assert_array_equal(errors[0], errors[1])
     assert 0 < np.linalg.norm(errors[2]) < 1e-4 and not np.allclose(errors[0], errors[2])
+
+
+def test_pose_offset_fault_reports_a_pose_away_from_the_camera(make_sim_config):
+    from sim.fakes.arm import FakeArm, SimArmSettings
+    from sim.fakes.rig import SimRig
+
+    config = make_sim_config(arm={"home": {"xyz_m": [0.4, 0.0, 0.6],
+                                           "rotvec_rad": [math.pi, 0, 0]},
+                                  "faults": [{"at_move": 1, "kind": "pose_offset",
+                                              "offset_m": [0.01, 0.0, 0.0]}]})
+    assert isinstance(config.arm, SimArmSettings)
+    rig, clock = SimRig(), ManualClock()
+    with FakeArm(config.arm, clock, rig) as arm:
+        targets = [Pose.from_rotvec(0.4, y, 0.6, math.pi, 0, 0) for y in (0.02, 0.04, 0.06)]
+        gaps = []
+        for t in targets:
+            arm.move_to(t)
+            reported = arm.state().pose
+            gaps.append(np.linalg.norm(reported.translation_m - rig.camera_pose.translation_m))
+            assert rig.camera_pose.is_close(t, 1e-9, 1e-9)  # the picture is taken at the target
+    assert gaps == pytest.approx([0.0, 0.01, 0.0], abs=1e-12)  # only after move 1
+
+
+def test_camera_mount_other_than_tool_offset_moves_the_camera(make_sim_config):
+    from sim.fakes.arm import FakeArm
+    from sim.fakes.rig import SimRig
+
+    config = make_sim_config(arm={"tool_offset": {"xyz_m": [0.0, 0.0, 0.08]},
+                                  "camera_mount": {"xyz_m": [0.0, 0.0, 0.08],
+                                                   "rpy_deg": [0.0, 0.0, 8.0]}})
+    rig, clock = SimRig(), ManualClock()
+    with FakeArm(config.arm, clock, rig) as arm:
+        target = Pose.from_rotvec(0.4, 0.02, 0.6, math.pi, 0, 0)
+        arm.move_to(target)
+        assert arm.state().pose.is_close(target, 1e-9, 1e-9)  # what the config believes
+        cam = rig.camera_pose
+    assert np.allclose(cam.translation_m, target.translation_m)
+    assert math.degrees(rotation_angle_rad(target.rotation.T @ cam.rotation)) == pytest.approx(8.0)
