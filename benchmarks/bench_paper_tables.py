@@ -52,7 +52,9 @@ def poses_for(motion: str, n: int) -> list[Pose]:
 
 
 def run_sequence(obj: str, motion: str, n: int, seed: int,
-                 priors: bool = False, refracted: str = "ends") -> dict[str, tuple]:
+                 priors: bool = False, refracted: str = "ends",
+                 run_seed: int = 0) -> dict[str, tuple]:
+    """One sequence; ``run_seed`` sets the mapper / RANSAC seed and the sensor noise."""
     from sim.world.scene import SceneSettings
     from sim.world.simworld import SimWorld
 
@@ -66,12 +68,13 @@ def run_sequence(obj: str, motion: str, n: int, seed: int,
     world = SimWorld(scene)
     store = CalibrationStore(world.calibration_archive())
     arm = poses_for(motion, n)
-    lfs = [decode_lfr(world.capture_lfr(p, frame_index=k), store) for k, p in enumerate(arm)]
+    lfs = [decode_lfr(world.capture_lfr(p, frame_index=1000 * run_seed + k), store)
+           for k, p in enumerate(arm)]
     rlffs = [extract_rlff(lf, "fast") for lf in lfs]
     refr = float(np.mean([np.mean(r.refracted) if len(r) else 0.0 for r in rlffs]))
     out = {}
     opts = SfmOptions(init_min_tri_angle_deg=2.0, init_min_num_inliers=30,
-                      abs_pose_min_num_inliers=15)
+                      abs_pose_min_num_inliers=15, seed=run_seed)
     with_priors = SfmOptions(**{**opts.__dict__, "use_pose_priors": True})
     for method in METHODS:
         frames = [frame_features(lf, method, r, refracted=refracted)
@@ -92,6 +95,9 @@ def main() -> None:
     ap.add_argument("--only", type=int, default=None, help="run the first N sequences only")
     ap.add_argument("--refracted", choices=["ends", "drop", "observed"], default="ends",
                     help="how refracted RLFFs enter SfM (ends: the paper's method)")
+    ap.add_argument("--seeds", type=int, default=3,
+                    help="runs per sequence (mapper seed and sensor noise); figures are "
+                    "mean +- sd over all runs")
     ap.add_argument("--pose-priors", action="store_true",
                     help="also run every method with the arm poses as mapper priors")
     args = ap.parse_args()
@@ -100,36 +106,39 @@ def main() -> None:
     results: dict[str, list] = {m: [] for m in methods}
     t0 = time.perf_counter()
     for k, (obj, motion) in enumerate(seqs):
-        r = run_sequence(obj, motion, args.captures, seed=k + 1, priors=args.pose_priors,
-                         refracted=args.refracted)
-        line = "  ".join(f"{m}: {'ok' if r[m][0].converged else '--'} "
-                         f"{r[m][1][0] if r[m][1] else float('nan'):6.2f} mm"
-                         for m in METHODS)
-        print(f"{obj:8s} {motion:8s} refracted {100 * r[METHODS[0]][2]:4.1f}%  {line}",
-              flush=True)
-        for m in methods:
-            results[m].append(r[m])
-    print(f"\n{len(seqs)} sequences x {args.captures} captures in "
+        for run_seed in range(args.seeds):
+            r = run_sequence(obj, motion, args.captures, seed=k + 1, priors=args.pose_priors,
+                             refracted=args.refracted, run_seed=run_seed)
+            line = "  ".join(f"{m}: {'ok' if r[m][0].converged else '--'} "
+                             f"{r[m][1][0] if r[m][1] else float('nan'):6.2f} mm"
+                             for m in METHODS)
+            print(f"{obj:8s} {motion:8s} seed {run_seed} refracted "
+                  f"{100 * r[METHODS[0]][2]:4.1f}%  {line}", flush=True)
+            for m in methods:
+                results[m].append(r[m])
+    print(f"\n{len(seqs)} sequences x {args.seeds} seeds x {args.captures} captures in "
           f"{time.perf_counter() - t0:.0f} s\n")
-    print("Table I  | pass | feat/img | put/img | inl/img | put.ratio | precision | "
+    print("Table I (mean +- sd over sequences and seeds; pass = converged runs)\n"
+          "method | pass | feat/img | put/img | inl/img | put.ratio | precision | "
           "match.score | 3D pts | track")
     for m in METHODS:
         ms = [x[0] for x in results[m]]
         k, pct = pass_rate([x.converged for x in ms])
 
-        def mean(attr: str, ms: list = ms) -> float:
-            return float(np.nanmean([getattr(x, attr) for x in ms]))
-        print(f"{m:11s} | {k}/{len(ms)} ({pct:3.0f}%) | {mean('features_per_image'):7.1f} | "
-              f"{mean('putative_per_image'):7.1f} | {mean('inliers_per_image'):7.1f} | "
-              f"{mean('putative_match_ratio'):6.3f} | {mean('precision'):6.3f} | "
-              f"{mean('matching_score'):6.3f} | {mean('n_points3d'):6.1f} | "
-              f"{mean('track_length'):5.2f}")
-    print("\nTable II | mean relative trajectory error (converged sequences): mm | deg")
+        def mean(attr: str, ms: list = ms) -> str:
+            v = np.array([getattr(x, attr) for x in ms], float)
+            return f"{np.nanmean(v):.3g} +- {np.nanstd(v, ddof=1) if len(v) > 1 else 0:.2g}"
+        print(f"{m:11s} | {k}/{len(ms)} ({pct:3.0f}%) | {mean('features_per_image')} | "
+              f"{mean('putative_per_image')} | {mean('inliers_per_image')} | "
+              f"{mean('putative_match_ratio')} | {mean('precision')} | "
+              f"{mean('matching_score')} | {mean('n_points3d')} | {mean('track_length')}")
+    print("\nTable II | relative trajectory error (converged runs), mean +- sd: mm | deg")
     for m in methods:
-        errs = [x[1] for x in results[m] if x[0].converged and x[1] is not None]
-        if errs:
-            print(f"{m:11s} | {np.mean([e[0] for e in errs]):7.2f} | "
-                  f"{np.mean([e[1] for e in errs]):6.3f}  (n={len(errs)})")
+        errs = np.array([x[1] for x in results[m] if x[0].converged and x[1] is not None])
+        if len(errs):
+            sd = np.std(errs, axis=0, ddof=1) if len(errs) > 1 else np.zeros(2)
+            print(f"{m:11s} | {errs[:, 0].mean():7.2f} +- {sd[0]:5.2f} | "
+                  f"{errs[:, 1].mean():6.3f} +- {sd[1]:5.3f}  (n={len(errs)})")
         else:
             print(f"{m:11s} | n/a (no converged sequence)")
 
