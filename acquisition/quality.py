@@ -50,6 +50,10 @@ from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
 from rlff.sfm import IncrementalSfM, SfmOptions
 
+#: captures the on-line geometric verdict fits its Sim3 on (the newest), so its cost per
+#: capture does not grow with the session; the end-of-session verdict uses all of them
+ONLINE_WINDOW = 30
+
 
 @dataclass
 class Verdict:
@@ -259,7 +263,9 @@ class QualityChecker:
                     err = running_trajectory_error(traj, arm_poses)
                     if err is not None:
                         v.trajectory_error_mm, v.trajectory_error_deg = err
-                    res = residuals_for(traj, arm_poses, self.limits)[-1]
+                    # bounded work per capture: judged against the latest captures only
+                    res = residuals_for(traj[-ONLINE_WINDOW:], arm_poses[-ONLINE_WINDOW:],
+                                        self.limits)[-1]
                     if res is not None:
                         v.pose_residual_mm, v.pose_residual_deg = \
                             res.translation_mm, res.rotation_deg
