@@ -287,6 +287,7 @@ class QualityChecker:
     def _final(self, everything: list[Verdict], in_model: list[Verdict]) -> SessionVerdict:
         """Every capture judged again against the final model; the session verdict."""
         assert self.sfm is not None
+        refine_s = self.sfm.refine()
         traj = self.sfm.result().trajectory()
         res = residuals_for(traj, [v.arm_pose for v in in_model], self.limits)
         n_reg = sum(p is not None for p in traj)
@@ -303,9 +304,11 @@ class QualityChecker:
                 math.nan if r is None else r.rotation_deg,
                 math.nan if r is None else r.position_mm,
                 reprojection_px, track_length)
-        return session_verdict([final.get(id(v)) or CaptureVerdict(
+        verdict = session_verdict([final.get(id(v)) or CaptureVerdict(
             v.analysis.pose_index, v.analysis.attempt, v.analysis.role, False, False, v.reason)
             for v in everything])
+        verdict.refine_s = refine_s
+        return verdict
 
     # ---- policies ------------------------------------------------------------------------
     def _decide(self, pose_index: int) -> QualityAction | None:

@@ -109,7 +109,7 @@ class CaptureVerdict:
         return {k: v for k, v in d.items() if not (isinstance(v, float) and math.isnan(v))}
 
 
-@dataclass(frozen=True)
+@dataclass
 class SessionVerdict:
     """``good`` when every planned pose has a passing capture and the geometry is determined;
     ``reasons`` name each pose that has none (and why)."""
@@ -117,6 +117,7 @@ class SessionVerdict:
     good: bool
     reasons: list[str]
     captures: list[CaptureVerdict] = field(default_factory=list)
+    refine_s: float = math.nan  #: wall time of the end-of-session global refinement
 
     def summary(self) -> str:
         n_ok = sum(c.passed for c in self.captures)
@@ -129,7 +130,8 @@ class SessionVerdict:
         return {"pose_index": -1, "attempt": 0, "final": True,
                 "session_verdict": "good" if self.good else "bad", "passed": self.good,
                 "reason": "; ".join(self.reasons) or "ok", "reasons": self.reasons,
-                "captures": [c.to_dict() for c in self.captures]}
+                "captures": [c.to_dict() for c in self.captures],
+                **({} if math.isnan(self.refine_s) else {"global_refinement_s": self.refine_s})}
 
 
 def session_verdict(captures: Sequence[CaptureVerdict]) -> SessionVerdict:

@@ -109,6 +109,7 @@ def test_online_check_publishes_status_per_capture(make_sim_config, tmp_path, pi
     assert not s.quality[0]["registered"]  # one view cannot make a model
     assert s.quality[0]["reason"] == "not registered in the SfM model"
     assert s.final["session_verdict"] == "good"  # type: ignore[attr-defined]
+    assert s.final["global_refinement_s"] > 0  # type: ignore[attr-defined]  # recorded
     assert [c["pose_index"] for c in s.final["captures"]] == list(range(5))  # type: ignore
     assert all(q["registered"] for q in s.quality[2:])
     last = s.quality[-1]

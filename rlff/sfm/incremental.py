@@ -137,6 +137,21 @@ class IncrementalSfM:
             return None
         return frame_pose(self.reconstruction, self.db.frames[frame_index])
 
+    def refine(self) -> float:
+        """One global bundle adjustment of the current model (intrinsics and rig fixed), e.g.
+        at the end of a session; returns its wall time in s (0 when there is no model).
+        Blocks for about a second per hundred captures."""
+        if self.reconstruction is None:
+            return 0.0
+        t0 = time.perf_counter()
+        o = pycolmap.BundleAdjustmentOptions()
+        o.refine_focal_length = False
+        o.refine_principal_point = False
+        o.refine_extra_params = False
+        o.refine_sensor_from_rig = False
+        pycolmap.bundle_adjustment(self.reconstruction, o)
+        return time.perf_counter() - t0
+
     def frame_stats(self, frame_index: int) -> tuple[float, float]:
         """(mean reprojection error px, mean track length) of a capture's observations in the
         current model; nan when it is not registered."""
