@@ -50,7 +50,8 @@ def test_demo_config_session_reads_back_with_plain_mcap_reader(tmp_path):
         for a in reader.iter_attachments():
             attachments[a.name] = a.data
         meta = {m.name: m.metadata for m in reader.iter_metadata()}
-    assert sorted(e["pose_index"] for e in events if e["status"] == "ok") == list(range(n_poses))
+    # every planned pose captured (the demo's on-line check may add re-captures)
+    assert {e["pose_index"] for e in events if e["status"] == "ok"} == set(range(n_poses))
     for e in events:
         data = attachments[e["attachment"]]
         assert sha256_hex(data) == e["sha256"] and len(data) == e["size_bytes"]
