@@ -81,6 +81,12 @@ def print_info(path: str | Path, console: Console | None = None) -> IntegrityRep
     for e in c.events:
         if e.get("kind") not in ("start",):
             console.print(f"  event [magenta]{e.get('kind')}[/]: {e.get('message', '')}")
+    final = next((q for q in c.quality if q.get("final")), None)
+    if final is not None:  # the on-line quality check's session verdict (acquisition.verdict)
+        good = final.get("session_verdict") == "good"
+        console.print(("[green]" if good else "[red]") + "quality: session verdict "
+                      f"{final.get('session_verdict', '?')}" + ("" if good else
+                                                                f": {final.get('reason', '')}"))
     console.print("[green]integrity: all captures verified" if report.ok
                   else "[red]integrity: PROBLEMS found (see table)")
     return report

@@ -8,11 +8,14 @@ Each must fail with a reason naming the residual; a clean session passes every c
 
 from __future__ import annotations
 
+import io
 import math
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
+from acquisition.inspect import print_info
 from acquisition.quality import quality_plan_for
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
@@ -79,6 +82,9 @@ def test_pose_reported_10_mm_away_fails_naming_the_residual(make_sim_config, tmp
     assert bad[4]["residual_mm"] == pytest.approx(10.0, abs=2.5)
     assert "pose 4: pose residual" in verdict["reason"]
     online = next(q for q in per_capture(s) if q["pose_index"] == 4)  # 5 registered: judged
+    out = io.StringIO()
+    print_info(s.path, Console(file=out, width=200))
+    assert "quality: session verdict bad: pose 4: pose residual" in out.getvalue()
     assert not online["passed"] and "pose residual" in online["reason"]
 
 
