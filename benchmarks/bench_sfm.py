@@ -81,7 +81,11 @@ def main() -> None:
     ap.add_argument("--captures", type=int, default=8)
     ap.add_argument("--families", nargs="+", default=list(FAMILIES))
     ap.add_argument("--motions", nargs="+", default=["sideways", "approach"])
+    ap.add_argument("--methods", nargs="+", default=None,
+                    help="method/refracted pairs, e.g. sift-mono/ends rlff-hybrid/drop")
     args = ap.parse_args()
+    if args.methods:
+        METHODS[:] = [tuple(m.split("/", 1)) for m in args.methods]  # type: ignore[misc]
     t0 = time.perf_counter()
     for fam in args.families:
         rows: dict[str, list[tuple[bool, float]]] = {}
