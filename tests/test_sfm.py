@@ -308,3 +308,41 @@ def test_frame_features_of_a_lightfield_reaching_1_01() -> None:
     for method in ("sift-mono", "sift-stereo"):
         n = frame_features(lf, method).views[0].n
         assert n > 20 and n == pytest.approx(frame_features(clipped, method).views[0].n, rel=0.1)
+
+
+def test_hybrid_drops_sift_points_in_refracted_regions() -> None:
+    """rlff-hybrid: central-view SIFT without the points next to refracted RLFFs; when
+    (nearly) the whole view is refracted it keeps them all."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(5)
+    base = cv2.GaussianBlur(rng.random((H_PX, W_PX)).astype(np.float32), (0, 0), 1.5)
+    base = (base - base.min()) / (base.max() - base.min())
+    lf = LightField(np.ascontiguousarray(np.broadcast_to(base, (5, 5, H_PX, W_PX))),
+                    make_lf().H, D=1.0)
+    sift = frame_features(lf, "sift-mono").views[0]
+    left = sift.keypoints_px[:, 0] < W_PX / 2
+    kl = sift.keypoints_px[left] - 0.5  # refracted RLFFs on the left half
+    n = len(kl)
+
+    def rl(refr: np.ndarray) -> SimpleNamespace:
+        return SimpleNamespace(px=np.zeros(n), py=np.zeros(n), pz1=np.full(n, 0.5),
+                               pz2=np.full(n, 0.6), k=kl[:, 0], l=kl[:, 1],
+                               descriptors=np.ones((n, 128), np.float32), refracted=refr)
+
+    hybrid = frame_features(lf, "rlff-hybrid", rl(np.ones(n, bool)), refracted="drop")
+    kept = hybrid.views[0].keypoints_px
+    assert 0 < len(kept) < sift.n and np.all(kept[:, 0] > W_PX / 2 - 0.05 * W_PX - 1)
+    assert hybrid.views[0].n == pytest.approx(sift.n - left.sum(), abs=0.2 * sift.n)
+    # all Lambertian: hybrid is plain SIFT; with ends, the refracted RLFFs are added
+    assert frame_features(lf, "rlff-hybrid", rl(np.zeros(n, bool))).views[0].n == sift.n
+    ends = frame_features(lf, "rlff-hybrid", rl(np.ones(n, bool)), refracted="ends").views[0]
+    assert set(np.unique(ends.ends)) == {END_NONE, END_FRONT, END_BACK}
+    everywhere = SimpleNamespace(px=np.zeros(sift.n), py=np.zeros(sift.n),
+                                 pz1=np.full(sift.n, 0.5), pz2=np.full(sift.n, 0.6),
+                                 k=sift.keypoints_px[:, 0] - 0.5,
+                                 l=sift.keypoints_px[:, 1] - 0.5,
+                                 descriptors=np.ones((sift.n, 128), np.float32),
+                                 refracted=np.ones(sift.n, bool))
+    covered = frame_features(lf, "rlff-hybrid", everywhere, refracted="drop").views[0]
+    assert covered.n == sift.n  # the refractor covers the view: SIFT is all there is
