@@ -73,10 +73,10 @@ def judge_geometry(registered: bool, residual: PoseResidual | None, reprojection
     if not within(r, limits.max_pose_residual_deg):
         return False, (f"pose residual {r:.2f} deg > {limits.max_pose_residual_deg:g} deg "
                        "(SfM orientation vs arm after Sim3)")
-    if not math.isnan(reprojection_px) and not within(reprojection_px,
-                                                      limits.max_reprojection_px):
+    if not within(reprojection_px, limits.max_reprojection_px):
         return False, (f"reprojection error {reprojection_px:.2f} px > "
-                       f"{limits.max_reprojection_px:g} px")
+                       f"{limits.max_reprojection_px:g} px" if not math.isnan(reprojection_px)
+                       else "reprojection error undetermined (no observations in the model)")
     return True, "ok"
 
 

@@ -68,3 +68,23 @@ def test_fit_needs_two_distinct_centres() -> None:
     fit_pose_sim3(to_sfm_frame(arm), arm)  # two captures suffice with orientations
     with pytest.raises(DegenerateAlignmentError):
         fit_pose_sim3([arm[0], arm[0]], [arm[0], arm[1]])
+
+
+def test_judge_geometry_fails_closed_and_names_the_limit() -> None:
+    from acquisition.verdict import GeometryLimits, judge_geometry
+    from rlff.metrics import PoseResidual
+
+    lim = GeometryLimits(5.0, 3.0, 2.0, online_min_registered=5)
+    ok = PoseResidual(1.0, 0.5, 2.0)
+    assert judge_geometry(True, ok, 0.4, lim, 6) == (True, "ok")
+    assert judge_geometry(False, ok, 0.4, lim, 6) == (False, "not registered in the SfM model")
+    assert judge_geometry(True, None, math.nan, lim, 4, 5)[0]  # not judged yet, registered
+    assert not judge_geometry(True, None, 0.4, lim, 6)[0]  # undetermined after that
+    bad_t = judge_geometry(True, PoseResidual(10.2, 0.5), 0.4, lim, 6)
+    assert bad_t == (False, "pose residual 10.2 mm > 5 mm (SfM motion vs arm motion to its "
+                            "neighbours, after Sim3)")
+    assert "3.50 deg > 3 deg" in judge_geometry(True, PoseResidual(1.0, 3.5), 0.4, lim, 6)[1]
+    assert "2.50 px > 2 px" in judge_geometry(True, ok, 2.5, lim, 6)[1]
+    for nan in (PoseResidual(math.nan, 0.5), PoseResidual(1.0, math.nan)):
+        assert not judge_geometry(True, nan, 0.4, lim, 6)[0]  # NaN is never within a limit
+    assert "undetermined" in judge_geometry(True, ok, math.nan, lim, 6)[1]
