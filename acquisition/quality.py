@@ -98,7 +98,8 @@ class Verdict:
             "lag_s": self.lag_s, "decode_s": a.decode_s, "extract_s": a.extract_s,
             "register_s": self.register_s, "pose_residual_mm": self.pose_residual_mm,
             "pose_residual_deg": self.pose_residual_deg, "track_length": self.track_length,
-            "passed": self.passed, "reason": self.reason}
+            "passed": self.passed, "reason": self.reason,
+            "h_check": a.h_check, "h_check_message": a.h_check_message}
         return {k: v for k, v in body.items() if not (isinstance(v, float) and math.isnan(v))}
 
     def note(self) -> str:
@@ -109,7 +110,10 @@ class Verdict:
         return (f"check pose {a.pose_index}/{a.attempt}: {reg}, {a.n_rlff} RLFF "
                 f"({100 * a.refracted_fraction if a.n_rlff else 0:.0f}% refracted){err}, "
                 f"lag {self.lag_s:.1f} s, queue {self.queue_length}"
-                + ("" if self.passed else f" - {self.reason}"))
+                + ("" if self.passed else f" - {self.reason}")
+                + (" - H check: features inconsistent with H or mostly refracted (see "
+                   "/quality/status h_check_message)"
+                   if a.h_check in ("inconsistent", "corrected") else ""))
 
 
 def judge(analysis: CaptureAnalysis, q: QualitySection) -> tuple[bool, str]:

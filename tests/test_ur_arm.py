@@ -115,8 +115,9 @@ def test_target_outside_workspace_refused_nothing_sent(arm: URArm,
     before = ur_emulator.tcp_pose
     with pytest.raises(WorkspaceViolation, match="above the workspace maximum"):
         arm.move_to(_shifted(before, dx=1.0))
+    arm.settings = arm.settings.model_copy(update={"speed_m_s": 1.0})  # skips validation
     with pytest.raises(WorkspaceViolation, match="speed"):
-        arm.move_to(_shifted(before, dx=0.01), speed_m_s=1.0)
+        arm.move_to(_shifted(before, dx=0.01))
     assert MOVEL not in ur_emulator.commands
     assert ur_emulator.tcp_pose.is_close(before, 1e-9, 1e-9)
 
@@ -140,8 +141,8 @@ def test_protective_stop_mid_move_raises_then_recover(arm: URArm,
     assert arm.move_to(target).pose.is_close(target, 1e-3, 1e-3)
 
 
-def test_wait_and_recover_finishes_the_move(ur_emulator: UREmulatorProcess) -> None:
-    settings = _settings(ur_emulator.host, on_protective_stop="wait_and_recover")
+def test_auto_unlock_finishes_the_move(ur_emulator: UREmulatorProcess) -> None:
+    settings = _settings(ur_emulator.host, auto_unlock_protective_stop=True)
     with URArm(settings, SystemClock()) as a:
         target = _shifted(a.state().pose, dy=0.06)
         ur_emulator.inject_protective_stop(after_move_s=0.2)
