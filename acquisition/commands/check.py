@@ -34,8 +34,11 @@ def add_parser(sub: Any) -> None:
                    help="session .mcap files, folders of them (recursive) or globs")
     p.add_argument("--methods", nargs="+", choices=METHODS, default=list(METHODS))
     p.add_argument("--rlff-mode", choices=["fast", "paper"], default="fast")
-    p.add_argument("--refracted", choices=["ends", "drop", "observed"], default="ends",
-                   help="how refracted RLFFs enter SfM (ends: the paper's method)")
+    p.add_argument("--refracted", choices=["ends", "drop", "observed"], default=None,
+                   help="how refracted RLFFs enter SfM (ends: the paper's method; default: "
+                   "as the session's on-line check, quality.rlff_refracted)")
+    p.add_argument("--seeds", type=int, default=3,
+                   help="mapper / RANSAC seeds per method (figures are mean +- sd)")
     p.add_argument("--out", type=Path, help="report folder (default: <session>_check for "
                    "one path, else ./check_report)")
     g = p.add_argument_group("where it runs")
@@ -154,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
     cache_root = args.cache_dir or default_cache_dir()
     cache = ResultsCache(cache_root)
     cache.remove_stale_temporaries()
-    settings = CheckSettings(tuple(args.methods), args.rlff_mode, args.refracted)
+    settings = CheckSettings(tuple(args.methods), args.rlff_mode, args.refracted or "drop")
     models = None if args.no_export else out / "colmap"
     t0 = time.perf_counter()
     console.print(f"reading the index of {len(files)} session files ...")
