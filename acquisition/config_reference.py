@@ -6,6 +6,7 @@ exactly this text, so the reference cannot drift from the code.
 
 from __future__ import annotations
 
+import typing
 from typing import Any
 
 from pydantic import BaseModel
@@ -13,14 +14,7 @@ from pydantic_core import PydanticUndefined
 
 import acquisition.backends  # noqa: F401  (registers every backend)
 from acquisition.config import CaptureSection, EmulateSection, QualitySection, SessionSection
-from acquisition.trajectory import (
-    ApproachTrajectory,
-    ArcTrajectory,
-    DiagonalTrajectory,
-    GridTrajectory,
-    LinearTrajectory,
-    WaypointsTrajectory,
-)
+from acquisition.trajectory import TrajectorySpec
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES
 from drivers.settings import ExposureSettings
 
@@ -53,8 +47,7 @@ def reference() -> str:
         for t in registry.types():
             parts.append(_table(f"{registry.role} (type: {t})", registry.settings_cls(t)))
     parts.append(_table("camera.exposure", ExposureSettings))
-    for cls in (LinearTrajectory, ApproachTrajectory, DiagonalTrajectory, GridTrajectory,
-                ArcTrajectory, WaypointsTrajectory):
+    for cls in typing.get_args(typing.get_args(TrajectorySpec)[0]):  # every trajectory type
         name = cls.model_fields["type"].annotation.__args__[0]  # type: ignore[union-attr]
         parts.append(_table(f"trajectory (type: {name})", cls))
     parts.append(_table("quality", QualitySection))
