@@ -40,14 +40,21 @@ ProgressFn = Callable[[str, str], None]  #: (kind "capture" | "session", session
 @dataclass(frozen=True)
 class CheckSettings:
     """What ``check`` computes. ``rlff_mode`` and ``refracted`` are feature settings (in the
-    capture cache key); the methods and SfM ``options`` only in the SfM key, so changing
-    them reuses every analysed capture."""
+    capture cache key; ``refracted`` None: each session's recorded
+    ``quality.rlff_refracted``, as :func:`acquisition.report.check_session`); the methods,
+    SfM ``options`` and ``seeds`` only in the SfM key, so changing them reuses every analysed
+    capture."""
 
     methods: tuple[str, ...]
     rlff_mode: str = "fast"
-    refracted: str = "ends"
+    refracted: str | None = None
     options: SfmOptions = SfmOptions(init_min_tri_angle_deg=2.0, init_min_num_inliers=30,
                                      abs_pose_min_num_inliers=15)
+    seeds: int = 3
+
+    def refracted_for(self, plan: SessionPlan) -> str:
+        """The refracted mode used on ``plan``'s session."""
+        return self.refracted or plan.refracted
 
 
 @dataclass
@@ -69,7 +76,8 @@ def capture_jobs(plan: SessionPlan, settings: CheckSettings) -> list[CaptureJob]
     """One job per planned capture of the session."""
     return [CaptureJob(plan.name, str(plan.path), c.label, c.attachment, c.offset,
                        c.lfr_sha256, plan.calibration_offset, plan.calibration_sha256,
-                       settings.methods, settings.rlff_mode, settings.refracted)
+                       settings.methods, settings.rlff_mode, settings.refracted_for(plan),
+                       (c.pose_index, c.attempt, c.role))
             for c in plan.captures]
 
 
@@ -77,8 +85,9 @@ def sfm_jobs(plan: SessionPlan, settings: CheckSettings, models_dir: Path | None
              ) -> list[SfmJob]:
     """One job per method; the COLMAP project of each goes to ``models_dir/<session>/<method>``."""
     opts = options_dict(settings.options)
-    return [SfmJob(plan.name, m, settings.refracted, opts,
-                   str(models_dir / plan.name / m) if models_dir is not None else "")
+    return [SfmJob(plan.name, m, settings.refracted_for(plan), opts,
+                   str(models_dir / plan.name / m) if models_dir is not None else "",
+                   settings.seeds, plan.limits)
             for m in settings.methods]
 
 
@@ -110,7 +119,7 @@ def collect(plan: SessionPlan, results: list[SfmTaskResult], run: DatasetRun,
         run.sessions.append(SessionOutcome(
             plan.name, str(plan.path), first.labels,
             [pose_of[x].translation_m.tolist() for x in first.labels],
-            first.refracted_fraction, methods, warnings))
+            first.refracted_fraction, methods, warnings, plan.online_verdict, plan.limits))
 
 
 def cached_session(plan: SessionPlan, settings: CheckSettings, cache_root: str | None,
@@ -121,9 +130,10 @@ def cached_session(plan: SessionPlan, settings: CheckSettings, cache_root: str |
         return None
     keys = [j.key for j in capture_jobs(plan, settings)]
     poses = [c.arm_pose for c in plan.captures]
+    ids = [(c.pose_index, c.attempt, c.role) for c in plan.captures]
     results = []
     for job in sfm_jobs(plan, settings, models_dir):
-        r = load_cached_sfm(job, keys, poses, cache_root)
+        r = load_cached_sfm(job, keys, poses, ids, cache_root)
         if r is None:
             return None
         results.append(r)

@@ -3,9 +3,10 @@ duplicate sessions.
 
 :func:`session_paths` expands the command line; :func:`plan_session` reads one session's
 index (never its LFRs) into a :class:`SessionPlan`: the good captures with their recorded LFR
-SHA-256 and arm pose, and the calibration archive's SHA-256. :func:`find_duplicates` groups
-sessions whose captures are the same LFRs (a session, its ``.recovered`` copy and its
-``-resumedN`` copies) so each is analysed and counted once.
+SHA-256 and arm pose, the calibration archive's SHA-256, and what the session's on-line check
+used and found (``quality.rlff_refracted``, the geometric limits, the recorded verdict).
+:func:`find_duplicates` groups sessions whose captures are the same LFRs (a session, its
+``.recovered`` copy and its ``-resumedN`` copies) so each is analysed and counted once.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from acquisition.report import recorded_online_verdict, recorded_quality
 from acquisition.results_cache import ResultsCache
+from acquisition.verdict import GeometryLimits
 from rlff import session_format as sf
 from rlff.geometry import Pose
 
@@ -56,13 +59,17 @@ def session_paths(paths: list[Path] | list[str]) -> list[Path]:
 @dataclass(frozen=True)
 class CapturePlan:
     """One good capture: ``label`` (``pose_NNNN_attempt_M``), its attachment, the SHA-256
-    recorded for its LFR and the measured arm pose (``Pose.to_dict`` form)."""
+    recorded for its LFR, the measured arm pose (``Pose.to_dict`` form), and its pose index,
+    attempt and role (the keys of the geometric verdict)."""
 
     label: str
     attachment: str
     offset: int
     lfr_sha256: str
     arm_pose: dict[str, Any]
+    pose_index: int = -1
+    attempt: int = 0
+    role: str = "planned"
 
     @property
     def pose(self) -> Pose:
@@ -81,6 +88,9 @@ class SessionPlan:
     error: str = ""
     duplicate_of: str = ""  #: name of the session counted in its place
     note: str = ""
+    refracted: str = "drop"  #: the session's recorded ``quality.rlff_refracted``
+    limits: GeometryLimits = field(default_factory=GeometryLimits)  #: recorded quality limits
+    online_verdict: str = ""  #: the recorded on-line session verdict ("" when none)
 
     @property
     def checkable(self) -> bool:
@@ -106,6 +116,9 @@ def plan_session(path: Path) -> SessionPlan:
         if sf.CALIBRATION_ATTACHMENT not in s.attachment_names:
             plan.error = f"no {sf.CALIBRATION_ATTACHMENT}; cannot decode"
             return plan
+        recorded = recorded_quality(s)
+        plan.refracted, plan.limits = recorded.rlff_refracted, GeometryLimits.of(recorded)
+        plan.online_verdict = recorded_online_verdict(s)
         plan.calibration_offset = s.attachment_offsets[sf.CALIBRATION_ATTACHMENT]
         plan.calibration_sha256 = hashlib.sha256(
             s.attachment(sf.CALIBRATION_ATTACHMENT)).hexdigest()
@@ -117,7 +130,8 @@ def plan_session(path: Path) -> SessionPlan:
             plan.captures.append(CapturePlan(
                 f"pose_{c.pose_index:04d}_attempt_{c.attempt}", c.attachment,
                 s.attachment_offsets.get(c.attachment, -1), digest,
-                dict(c.event["measured_pose"])))
+                dict(c.event["measured_pose"]), c.pose_index, c.attempt,
+                str(c.event.get("role", "planned"))))
     except (sf.SessionFileError, OSError, ValueError, KeyError) as e:
         plan.error = f"unreadable: {e}"
         recovered = Path(path).with_name(Path(path).stem + ".recovered.mcap")
@@ -171,7 +185,7 @@ def find_duplicates(plans: list[SessionPlan]) -> list[SessionPlan]:
 # ---- plans kept in the results cache (a rerun does not re-read or re-hash) ----------------
 def _plan_fields(path: Path) -> dict[str, Any]:
     st = path.stat()
-    return {"kind": "plan", "version": 1, "path": str(path.resolve()), "size": st.st_size,
+    return {"kind": "plan", "version": 2, "path": str(path.resolve()), "size": st.st_size,
             "mtime_ns": st.st_mtime_ns}
 
 
@@ -179,7 +193,9 @@ def store_plan(plan: SessionPlan, cache: ResultsCache) -> None:
     """Remember ``plan`` for this exact file (path, size, modification time)."""
     doc = {"name": plan.name, "calibration_sha256": plan.calibration_sha256,
            "calibration_offset": plan.calibration_offset, "error": plan.error,
-           "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures]}
+           "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures],
+           "refracted": plan.refracted, "limits": dataclasses.asdict(plan.limits),
+           "online_verdict": plan.online_verdict}
     with contextlib.suppress(OSError):  # the cache is an optimisation
         cache.store_arrays("plans", _plan_fields(plan.path), {}, doc)
 
@@ -194,4 +210,5 @@ def load_plan(path: Path, cache: ResultsCache) -> SessionPlan | None:
         return None
     d = hit[1]
     return SessionPlan(path, d["name"], d["calibration_sha256"], d["calibration_offset"],
-                       [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"])
+                       [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"],
+                       d["refracted"], GeometryLimits(**d["limits"]), d["online_verdict"])

@@ -29,29 +29,26 @@ from typing import Any
 import numpy as np
 
 from acquisition.dataset_report import MethodOutcome
+from acquisition.report import method_result
 from acquisition.results_cache import ResultsCache, canonical_json, entry_key
+from acquisition.verdict import GeometryLimits
 from rlff import session_format as sf
 from rlff.analysis import AnalysisSettings, analyse_lfr
 from rlff.features import RLFFSet
 from rlff.geometry import Pose
 from rlff.lytro.calibration import CalibrationStore
-from rlff.metrics import (
-    DegenerateAlignmentError,
-    align_trajectory,
-    running_trajectory_error,
-    scene_metrics,
-)
-from rlff.sfm import FrameFeatures, SfmOptions, ViewFeatures, reconstruct
+from rlff.sfm import FrameFeatures, SfmOptions, ViewFeatures
 from rlff.sfm.export import export_colmap, to_uint8_rgb
 from rlff.sfm.features import PinholeView
 
-TASK_VERSION = 1  #: bump when what a task computes changes (invalidates cached entries)
+TASK_VERSION = 2  #: bump when what a task computes changes (invalidates cached entries)
 
 
 @dataclass(frozen=True)
 class CaptureJob:
     """One capture to analyse: where its LFR and calibration are in the session file, and
-    the feature settings (``methods``, ``rlff_mode``, ``refracted``)."""
+    the feature settings (``methods``, ``rlff_mode``, ``refracted``); ``capture_id`` is not
+    in the cache key (the same LFR gives the same features whatever its role)."""
 
     session: str
     path: str
@@ -64,6 +61,7 @@ class CaptureJob:
     methods: tuple[str, ...]
     rlff_mode: str = "fast"
     refracted: str = "ends"
+    capture_id: tuple[int, int, str] = (-1, 0, "planned")  #: pose index, attempt, role
 
     def cache_fields(self) -> dict[str, Any]:
         """The capture entry's key. The methods are not in it: an entry holds the features
@@ -84,6 +82,7 @@ class CaptureResult:
     session: str
     label: str
     key: str
+    capture_id: tuple[int, int, str] = (-1, 0, "planned")  #: pose index, attempt, role
     error: str = ""  #: the capture could not be analysed (left out of SfM)
     warning: str = ""  #: e.g. RLFF extraction failed (the capture has no RLFFs)
     cached: bool = False
@@ -132,7 +131,8 @@ def result_to_arrays(r: CaptureResult) -> tuple[dict[str, np.ndarray], dict[str,
 def result_from_arrays(job: CaptureJob, arrays: dict[str, np.ndarray],
                        meta: dict[str, Any]) -> CaptureResult:
     """Inverse of :func:`result_to_arrays` (``cached`` set)."""
-    r = CaptureResult(job.session, job.label, job.key, warning=meta["warning"], cached=True,
+    r = CaptureResult(job.session, job.label, job.key, job.capture_id, warning=meta["warning"],
+                      cached=True,
                       worker_s=float(meta["worker_s"]),
                       refracted_fraction=float(meta["refracted_fraction"]))
     r.rlff = RLFFSet(**{f.name: arrays[f"rlff.{f.name}"] for f in dataclasses.fields(RLFFSet)})
@@ -196,7 +196,7 @@ def read_lfr(job: CaptureJob) -> bytes:
 
 def analyse(job: CaptureJob, methods: tuple[str, ...]) -> CaptureResult:
     """Decode and extract (blocks ~0.1-3 s); errors are returned in ``error``."""
-    out = CaptureResult(job.session, job.label, job.key)
+    out = CaptureResult(job.session, job.label, job.key, job.capture_id)
     try:
         lfr = read_lfr(job)
         store = calibration_store(job)
@@ -235,7 +235,8 @@ def capture_task(job: CaptureJob, cache_root: str | None = None,
     try:
         out = analyse(job, methods)
     except Exception as e:  # noqa: BLE001 -- one capture's failure is reported, not raised
-        out = CaptureResult(job.session, job.label, job.key, error=f"{type(e).__name__}: {e}")
+        out = CaptureResult(job.session, job.label, job.key, job.capture_id,
+                            error=f"{type(e).__name__}: {e}")
     out.worker_s = time.perf_counter() - t0
     if cache is not None and not out.error:
         try:
@@ -250,13 +251,16 @@ def capture_task(job: CaptureJob, cache_root: str | None = None,
 # ---- SfM runs ----------------------------------------------------------------------------
 @dataclass(frozen=True)
 class SfmJob:
-    """One method on one session's analysed captures."""
+    """One method on one session's analysed captures: ``seeds`` mapper seeds, the geometric
+    verdict with the session's recorded ``limits``."""
 
     session: str
     method: str
     refracted: str
     options: dict[str, Any]  #: ``SfmOptions`` fields (``matching`` as a dict)
     export_dir: str  #: where the COLMAP project goes ("" = no export)
+    seeds: int = 3
+    limits: GeometryLimits = GeometryLimits()
 
     def sfm_options(self) -> SfmOptions:
         from rlff.sfm.matching import MatchingOptions
@@ -289,33 +293,14 @@ def options_dict(options: SfmOptions) -> dict[str, Any]:
     return dataclasses.asdict(options)
 
 
-def aligned_positions(traj: list[Pose | None], arm: list[Pose]) -> list[list[float] | None]:
-    """Estimated centres Sim3-aligned to the arm (all None when the alignment is degenerate)."""
-    idx = [i for i, p in enumerate(traj) if p is not None]
-    try:
-        sim = align_trajectory([traj[i] for i in idx], [arm[i] for i in idx])  # type: ignore
-    except DegenerateAlignmentError:
-        return [None] * len(traj)
-    return [None if p is None else sim.apply_pose(p).translation_m.tolist() for p in traj]
-
-
 def run_sfm(job: SfmJob, used: list[CaptureResult], arm: list[Pose],
             export_to: Path | None) -> MethodOutcome:
-    """SfM + metrics of one method (blocks: seconds); raises SfmError / SfmFeatureError."""
+    """One method on the captures ``used`` (:func:`acquisition.report.method_result`: SfM
+    over the seeds, metrics, verdicts) and the first run's COLMAP export (blocks: seconds per
+    seed); raises SfmError / SfmFeatureError."""
     frames = [c.features[job.method] for c in used]
-    res = reconstruct(frames, job.sfm_options())
-    m = scene_metrics(res)
-    traj = res.trajectory()
-    err = running_trajectory_error(traj, arm)
-    pos = aligned_positions(traj, arm)
-    perr = [math.nan if p is None else 1000 * float(np.linalg.norm(np.subtract(
-        p, a.translation_m))) for p, a in zip(pos, arm, strict=True)]
-    out = MethodOutcome(
-        job.method, m.converged, len(frames), sum(p is not None for p in traj),
-        m.features_per_image, m.putative_per_image, m.inliers_per_image,
-        m.putative_match_ratio, m.precision, m.matching_score, m.n_points3d, m.track_length,
-        err[0] if err else math.nan, err[1] if err else math.nan,
-        [p is not None for p in traj], pos, perr)
+    out, res = method_result(frames, arm, [c.capture_id for c in used], job.method,
+                             job.sfm_options(), job.seeds, job.limits)
     if export_to is not None and res.reconstructions:
         views = {iid: c.views[cam.view_ji] for f, c in zip(res.frames, used, strict=True)
                  for iid, cam in zip(f.image_ids, f.features.cameras, strict=True)
@@ -325,22 +310,26 @@ def run_sfm(job: SfmJob, used: list[CaptureResult], arm: list[Pose],
     return out
 
 
-def sfm_cache_fields(job: SfmJob, capture_keys: list[str],
-                     arm_poses: list[dict[str, Any]]) -> dict[str, Any]:
-    """The SfM entry's key: the captures used (their cache keys, in order), their arm poses,
-    the method and the SfM options."""
+def sfm_cache_fields(job: SfmJob, capture_keys: list[str], arm_poses: list[dict[str, Any]],
+                     capture_ids: list[tuple[int, int, str]]) -> dict[str, Any]:
+    """The SfM entry's key: the captures used (their cache keys, in order), their arm poses
+    and pose index / attempt / role, the method, the refracted mode, the SfM options, the
+    seeds and the verdict's limits."""
     return {"kind": "sfm", "version": TASK_VERSION, "captures": list(capture_keys),
             "arm_poses": [canonical_json(p) for p in arm_poses], "method": job.method,
-            "refracted": job.refracted, "options": job.options}
+            "refracted": job.refracted, "options": job.options, "seeds": job.seeds,
+            "limits": dataclasses.asdict(job.limits),
+            "capture_ids": [list(i) for i in capture_ids]}
 
 
 def load_cached_sfm(job: SfmJob, capture_keys: list[str], arm_poses: list[dict[str, Any]],
-                    cache_root: str) -> SfmTaskResult | None:
+                    capture_ids: list[tuple[int, int, str]], cache_root: str
+                    ) -> SfmTaskResult | None:
     """The cached result of this SfM run (its COLMAP project copied to ``job.export_dir``), or
     None. Reads a few small files: a rerun of a finished session needs no task at all."""
     t0 = time.perf_counter()
     hit = ResultsCache(cache_root).load_dir("sessions", sfm_cache_fields(
-        job, capture_keys, arm_poses))
+        job, capture_keys, arm_poses, capture_ids))
     if hit is None:
         return None
     try:
@@ -381,9 +370,9 @@ def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[st
         used.append(c)
         poses.append(p)
         arm.append(Pose.from_dict(p))
-    keys = [c.key for c in used]
+    keys, ids = [c.key for c in used], [c.capture_id for c in used]
     if cache_root and read_cache:
-        hit = load_cached_sfm(job, keys, poses, cache_root)
+        hit = load_cached_sfm(job, keys, poses, ids, cache_root)
         if hit is not None:
             hit.capture_errors = out.capture_errors
             hit.captures_cached = sum(c.cached for c in captures)
@@ -409,7 +398,7 @@ def sfm_task(job: SfmJob, captures: list[CaptureResult], arm_poses: list[dict[st
                 shutil.copytree(export_to, d / "colmap")
 
         with contextlib.suppress(OSError):  # a full cache disk costs the reuse, not the result
-            ResultsCache(cache_root).store_dir("sessions", sfm_cache_fields(job, keys, poses),
-                                               fill)
+            ResultsCache(cache_root).store_dir("sessions", sfm_cache_fields(job, keys, poses,
+                                                                            ids), fill)
     out.worker_s = time.perf_counter() - t0
     return out

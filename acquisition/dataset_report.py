@@ -4,11 +4,13 @@ per-session table, duplicates and failures with their reasons.
 Files written into the report folder (next to the per-session report of
 :mod:`acquisition.report` and the COLMAP models under ``colmap/``):
 
-* ``dataset.md`` / ``dataset.html`` — Table I (per method: sessions converged, and mean ± sd
+* ``dataset.md`` / ``dataset.html`` — Table I (per method: sessions converged, sessions whose
+  geometric verdict is good, and mean ± sd
   over sessions of features, putative and inlier matches per image, putative-match ratio,
   precision, matching score, 3-D points, track length), Table II (relative trajectory error
   in mm and degrees after Sim3 alignment, mean ± sd over converged sessions), the per-session
-  table, duplicate sessions counted once, and failures;
+  table (with each session's spread over mapper seeds and its verdict), the recorded on-line
+  verdicts, duplicate sessions counted once, and failures;
 * ``sessions.csv`` — one row per session and method; ``failures.csv`` — session, capture,
   reason.
 """
@@ -24,36 +26,19 @@ from pathlib import Path
 
 import numpy as np
 
+from acquisition.report import MethodResult
+from acquisition.verdict import GeometryLimits
+
 TABLE1 = ("features_per_image", "putative_per_image", "inliers_per_image",
           "putative_match_ratio", "precision", "matching_score", "n_points3d", "track_length")
 TABLE2 = ("trajectory_error_mm", "trajectory_error_deg")
-SESSION_COLUMNS = ("session", "method", "converged", "n_registered", "n_images", *TABLE1,
-                   *TABLE2)
+SESSION_COLUMNS = ("session", "method", "converged", "runs_converged", "n_registered",
+                   "n_images", *TABLE1, *TABLE2, "trajectory_error_sd_mm", "verdict")
 
 
-@dataclass
-class MethodOutcome:
-    """One method on one session: the paper's metrics (nan when undetermined) and the
-    aligned trajectory (for plots)."""
-
-    method: str
-    converged: bool
-    n_images: int
-    n_registered: int
-    features_per_image: float = math.nan
-    putative_per_image: float = math.nan
-    inliers_per_image: float = math.nan
-    putative_match_ratio: float = math.nan
-    precision: float = math.nan
-    matching_score: float = math.nan
-    n_points3d: float = math.nan
-    track_length: float = math.nan
-    trajectory_error_mm: float = math.nan
-    trajectory_error_deg: float = math.nan
-    registered: list[bool] = field(default_factory=list)
-    estimated_m: list[list[float] | None] = field(default_factory=list)
-    position_error_mm: list[float] = field(default_factory=list)
-    model_dir: str = ""  #: exported COLMAP project (relative to the report), "" if none
+#: one method on one session: the same record as the per-session report's (Tables I / II,
+#: the aligned trajectory for the plots, the seeds' spread, the geometric verdict per capture)
+MethodOutcome = MethodResult
 
 
 @dataclass
@@ -67,6 +52,8 @@ class SessionOutcome:
     refracted_fraction: list[float]
     methods: list[MethodOutcome]
     warnings: list[str] = field(default_factory=list)
+    online_verdict: str = ""  #: the recorded on-line session verdict, if any
+    limits: GeometryLimits = field(default_factory=GeometryLimits)
 
 
 @dataclass(frozen=True)
@@ -102,11 +89,14 @@ def _by_method(sessions: Sequence[SessionOutcome]) -> dict[str, list[MethodOutco
 
 
 def table_one(sessions: Sequence[SessionOutcome]) -> list[dict[str, str]]:
-    """Table I rows: method, ``passed`` (k/N (pct)), then mean ± sd of each TABLE1 column."""
+    """Table I rows: method, ``passed`` (k/N (pct) converged), ``verdict_good`` (sessions whose
+    geometric verdict is GOOD), then mean ± sd of each TABLE1 column."""
     rows = []
     for method, ms in _by_method(sessions).items():
         k = sum(m.converged for m in ms)
-        row = {"method": method, "passed": f"{k}/{len(ms)} ({100 * k / len(ms):.0f}%)"}
+        good = sum(m.verdict.startswith("session verdict: GOOD") for m in ms)
+        row = {"method": method, "passed": f"{k}/{len(ms)} ({100 * k / len(ms):.0f}%)",
+               "verdict_good": f"{good}/{len(ms)}"}
         for col in TABLE1:
             row[col] = fmt_pm(*mean_sd([getattr(m, col) for m in ms])[:2])
         rows.append(row)
@@ -158,7 +148,8 @@ def write_dataset_report(sessions: Sequence[SessionOutcome], failures: Sequence[
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t1, t2, per = table_one(sessions), table_two(sessions), session_rows(sessions)
-    c1, c2 = ("method", "passed", *TABLE1), ("method", "n_converged", *TABLE2)
+    c1, c2 = ("method", "passed", "verdict_good", *TABLE1), ("method", "n_converged", *TABLE2)
+    online = [f"{s.name}: {s.online_verdict}" for s in sessions if s.online_verdict]
     fails = [{"session": f.session, "capture": f.capture, "reason": f.reason} for f in failures]
     models = [{"session": s.name, "method": m.method, "model": m.model_dir}
               for s in sessions for m in s.methods if m.model_dir]
@@ -174,6 +165,8 @@ def write_dataset_report(sessions: Sequence[SessionOutcome], failures: Sequence[
           "## Table I (mean ± sd over sessions)\n", markdown(t1, c1),
           "## Table II: relative trajectory error (converged sessions, mean ± sd)\n",
           markdown(t2, c2), "## Sessions\n", markdown(per, SESSION_COLUMNS)]
+    if online:
+        md += ["## Recorded on-line verdicts\n", "".join(f"- {o}\n" for o in online)]
     if notes:
         md += ["## Notes\n", "".join(f"- {n}\n" for n in notes)]
     md += ["## Failures\n", markdown(fails, ("session", "capture", "reason"))
@@ -185,6 +178,9 @@ def write_dataset_report(sessions: Sequence[SessionOutcome], failures: Sequence[
              "<h2>Table I (mean ± sd over sessions)</h2>", _html_table(t1, c1),
              "<h2>Table II: relative trajectory error (converged sessions)</h2>",
              _html_table(t2, c2), "<h2>Sessions</h2>", _html_table(per, SESSION_COLUMNS)]
+    if online:
+        parts.append("<h2>Recorded on-line verdicts</h2><ul>" + "".join(
+            f"<li>{html.escape(o)}</li>" for o in online) + "</ul>")
     if notes:
         parts.append("<h2>Notes</h2><ul>" + "".join(f"<li>{html.escape(n)}</li>"
                                                    for n in notes) + "</ul>")

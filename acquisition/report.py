@@ -12,6 +12,7 @@ errors are mean +- sd over the converged runs; the per-capture verdicts come fro
 from __future__ import annotations
 
 import csv
+import dataclasses
 import html
 import math
 from dataclasses import asdict, dataclass, field
@@ -42,7 +43,7 @@ from rlff.metrics import (  # noqa: E402
     running_trajectory_error,
     scene_metrics,
 )
-from rlff.sfm import METHODS, SfmOptions, SfmResult, reconstruct  # noqa: E402
+from rlff.sfm import METHODS, FrameFeatures, SfmOptions, SfmResult, reconstruct  # noqa: E402
 from rlff.sfm.incremental import image_observation_errors, image_track_lengths  # noqa: E402
 
 #: definitions of the report's quantities (also written into metrics.md and index.html)
@@ -68,19 +69,20 @@ class CheckError(ValueError):
 
 @dataclass
 class MethodResult:
-    """One method on one session. Errors in mm / deg; nan when undetermined."""
+    """One method on one session (Tables I and II, the aligned trajectory for the plots, the
+    seeds' spread and the geometric verdict). Errors in mm / deg; nan when undetermined."""
 
     method: str
     converged: bool
     n_images: int
     n_registered: int
-    features_per_image: float
-    precision: float
-    matching_score: float
-    n_points3d: float
-    track_length: float
-    trajectory_error_mm: float
-    trajectory_error_deg: float
+    features_per_image: float = math.nan
+    precision: float = math.nan
+    matching_score: float = math.nan
+    n_points3d: float = math.nan
+    track_length: float = math.nan
+    trajectory_error_mm: float = math.nan
+    trajectory_error_deg: float = math.nan
     registered: list[bool] = field(default_factory=list)
     estimated_m: list[list[float] | None] = field(default_factory=list)
     position_error_mm: list[float] = field(default_factory=list)
@@ -88,6 +90,10 @@ class MethodResult:
     runs_converged: str = ""  #: "k/N" over the mapper seeds
     verdict: str = ""  #: geometric session verdict of this method (seed 0)
     verdicts: list[dict[str, object]] = field(default_factory=list)  #: per capture
+    putative_per_image: float = math.nan
+    inliers_per_image: float = math.nan
+    putative_match_ratio: float = math.nan
+    model_dir: str = ""  #: exported COLMAP project (relative to the report), "" if none
 
 
 @dataclass
@@ -148,6 +154,50 @@ def capture_verdicts(res: SfmResult, arm: list[Pose], keys: list[tuple[int, int,
     return out
 
 
+def recorded_online_verdict(s: sf.SessionContents) -> str:
+    """The on-line check's recorded session verdict (``good: ok``), "" when none was recorded."""
+    online = next((q for q in s.quality if q.get("final")), None)
+    return "" if online is None else \
+        f"{online.get('session_verdict', '?')}: {online.get('reason', '')}"
+
+
+def method_result(frames: list[FrameFeatures], arm: list[Pose],
+                  keys: list[tuple[int, int, str]], method: str, options: SfmOptions,
+                  seeds: int, limits: GeometryLimits) -> tuple[MethodResult, SfmResult]:
+    """One method on one session's captures (``frames``, their arm poses and ``keys``: pose
+    index, attempt, role): SfM with ``seeds`` mapper seeds (``options.seed``, then 1 ..
+    seeds-1), Tables I/II metrics, trajectory error mean +- sd over the converged seeds and
+    the geometric verdict per capture of the first run. Returns the result and the first
+    run's reconstruction (for an export). Blocks: seconds per seed; raises SfmError /
+    SfmFeatureError when SfM cannot run. Used by :func:`check_session` and by the batch
+    ``check`` (:mod:`acquisition.batch_tasks`), so both give the same figures."""
+    res = reconstruct(frames, options)
+    m = scene_metrics(res)
+    traj = res.trajectory()
+    err = running_trajectory_error(traj, arm)
+    errs = [err[0]] if err and m.converged else []
+    n_conv = int(m.converged)
+    for seed in range(1, seeds):
+        other = reconstruct(frames, dataclasses.replace(options, seed=seed))
+        e = running_trajectory_error(other.trajectory(), arm)
+        n_conv += int(other.converged)
+        if e is not None and other.converged:
+            errs.append(e[0])
+    verdicts = capture_verdicts(res, arm, keys, limits)
+    pos = _aligned_positions(traj, arm)
+    perr = [math.nan if p is None else 1000 * float(np.linalg.norm(np.subtract(
+        p, a.translation_m))) for p, a in zip(pos, arm, strict=True)]
+    return MethodResult(
+        method, m.converged, len(frames), sum(p is not None for p in traj),
+        m.features_per_image, m.precision, m.matching_score, m.n_points3d, m.track_length,
+        err[0] if err else math.nan, err[1] if err else math.nan,
+        [p is not None for p in traj], pos, perr,
+        float(np.std(errs, ddof=1)) if len(errs) > 1 else math.nan,
+        f"{n_conv}/{seeds}", session_verdict(verdicts).summary(),
+        [v.to_dict() for v in verdicts], m.putative_per_image, m.inliers_per_image,
+        m.putative_match_ratio), res
+
+
 def check_session(path: str | Path, methods: tuple[str, ...] = METHODS, rlff_mode: str = "fast",
                   options: SfmOptions | None = None, refracted: str | None = None,
                   seeds: int = 3) -> SessionCheck:
@@ -177,44 +227,16 @@ def check_session(path: str | Path, methods: tuple[str, ...] = METHODS, rlff_mod
         a = analyse_lfr(s.attachment(c.attachment), store, settings)
         if a.error:
             warnings.append(f"pose {c.pose_index} attempt {c.attempt}: {a.error}")
-        if a.error.startswith("cannot decode"):
+        if not a.features:  # not decoded, or no features to match: left out of SfM
             continue
         analyses.append(a)
         arm.append(c.measured_pose)
         keys.append((c.pose_index, c.attempt, str(c.event.get("role", "planned"))))
     refr = [a.refracted_fraction for a in analyses]
-    results = []
-    for method in methods:
-        frames = [a.features[method] for a in analyses]
-        res = reconstruct(frames, options)
-        m = scene_metrics(res)
-        traj = res.trajectory()
-        err = running_trajectory_error(traj, arm)
-        errs = [err[0]] if err and m.converged else []
-        n_conv = int(m.converged)
-        for seed in range(1, seeds):
-            other = reconstruct(frames, SfmOptions(**{**options.__dict__, "seed": seed}))
-            e = running_trajectory_error(other.trajectory(), arm)
-            n_conv += int(other.converged)
-            if e is not None and other.converged:
-                errs.append(e[0])
-        verdicts = capture_verdicts(res, arm, keys, limits)
-        pos = _aligned_positions(traj, arm)
-        perr = [math.nan if p is None else 1000 * float(np.linalg.norm(np.subtract(
-            p, a.translation_m))) for p, a in zip(pos, arm, strict=True)]
-        results.append(MethodResult(
-            method, m.converged, len(frames), sum(p is not None for p in traj),
-            m.features_per_image, m.precision, m.matching_score, m.n_points3d, m.track_length,
-            err[0] if err else math.nan, err[1] if err else math.nan,
-            [p is not None for p in traj], pos, perr,
-            float(np.std(errs, ddof=1)) if len(errs) > 1 else math.nan,
-            f"{n_conv}/{seeds}", session_verdict(verdicts).summary(),
-            [v.to_dict() for v in verdicts]))
-    online = next((q for q in s.quality if q.get("final")), None)
+    results = [method_result([a.features[m] for a in analyses], arm, keys, m, options, seeds,
+                             limits)[0] for m in methods]
     return SessionCheck(Path(path).stem, [a.translation_m.tolist() for a in arm], refr,
-                        results, warnings, "" if online is None else
-                        f"{online.get('session_verdict', '?')}: {online.get('reason', '')}",
-                        limits)
+                        results, warnings, recorded_online_verdict(s), limits)
 
 
 COLUMNS = ("session", "method", "converged", "n_registered", "n_images", "features_per_image",

@@ -20,8 +20,10 @@ SMALL_SCENE = {
 
 
 def make_sessions(out: Path, n_sessions: int, n_poses: int = 5,
-                  lenslet_px: tuple[int, int] = (480, 336)) -> list[Path]:
-    """Record ``n_sessions`` simulated sessions (different seeds and paths) into ``out``."""
+                  lenslet_px: tuple[int, int] = (480, 336),
+                  quality: dict[int, dict] | None = None) -> list[Path]:
+    """Record ``n_sessions`` simulated sessions (different seeds and paths) into ``out``;
+    ``quality[k]``: the quality section recorded in session k's config."""
     from acquisition.config import parse_config
     from acquisition.session import SessionRuntime, run_session
     from drivers.clock import ManualClock
@@ -34,7 +36,7 @@ def make_sessions(out: Path, n_sessions: int, n_poses: int = 5,
         cfg = sim_config(out, session={"name": f"s{k}", "output_dir": str(out)},
                          trajectory={"n_poses": n_poses, "length_m": 0.08,
                                      "start_m": [0.4, -0.04 + 0.005 * k, 0.55]},
-                         scene=scene)
+                         scene=scene, quality=(quality or {}).get(k))
         cfg["scene"].pop("camera", None)
         paths.append(run_session(parse_config(cfg), runtime=SessionRuntime(
             out_dir=out, clock=ManualClock())).path)

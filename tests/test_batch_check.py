@@ -19,21 +19,30 @@ import pycolmap
 import pytest
 
 from acquisition import batch_tasks
-from acquisition.batch import CheckSettings, DatasetRun, run_distributed, run_serial
+from acquisition.batch import (
+    CheckSettings,
+    DatasetRun,
+    capture_jobs,
+    run_distributed,
+    run_serial,
+)
 from acquisition.batch_plan import find_duplicates, plan_session, session_paths
 from tests.batch_fixtures import make_sessions
 from tests.conftest import REPO_ROOT
 
 pytestmark = pytest.mark.timeout(180)  # each test takes seconds; a hang fails, not blocks
 METHODS = ("sift-mono", "rlff-mono")
-SETTINGS = CheckSettings(METHODS)
+RECORDED_QUALITY = {"rlff_refracted": "ends", "max_pose_residual_mm": 4.0}
+SEEDS = 2  #: mapper seeds per method (the spread and runs_converged need two)
+SETTINGS = CheckSettings(METHODS, seeds=SEEDS)
 
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """Two small sessions of 5 captures and a .recovered copy of the first."""
+    """Two small sessions of 5 captures and a .recovered copy of the first; the second's
+    on-line check was configured with other refracted handling and limits than the default."""
     d = tmp_path_factory.mktemp("dataset")
-    first, _ = make_sessions(d, 2, n_poses=5)
+    first, _ = make_sessions(d, 2, n_poses=5, quality={1: RECORDED_QUALITY})
     shutil.copy(first, first.with_name(first.stem + ".recovered.mcap"))
     return d
 
@@ -51,8 +60,10 @@ def plans_of(folder: Path):
     return find_duplicates([plan_session(p) for p in session_paths([folder])])
 
 
-def as_json(run: DatasetRun) -> str:
-    """Everything a run reports except timings and cache counts."""
+def as_json(run: object) -> str:
+    """Everything a run (or one record) reports except timings and cache counts."""
+    if not isinstance(run, DatasetRun):
+        return json.dumps(dataclasses.asdict(run), sort_keys=True)  # type: ignore[arg-type]
     return json.dumps({"sessions": [dataclasses.asdict(s) for s in run.sessions],
                        "failures": [dataclasses.asdict(f) for f in run.failures]},
                       sort_keys=True)
@@ -75,13 +86,21 @@ def test_two_workers_give_the_serial_results_and_todays_check(dataset: Path, clu
     dist = run_distributed(cluster.client, plans, SETTINGS, None, True, tmp_path / "m2")
     assert as_json(serial).replace('"m0/', '"m/') == as_json(dist).replace('"m2/', '"m/')
     assert serial.n_captures == dist.n_captures == 10 and not serial.failures
-    today = check_session(plans[0].path, METHODS)
-    for old, new in zip(today.methods, serial.sessions[0].methods, strict=True):
-        assert (old.method, old.converged, old.n_registered) == (
-            new.method, new.converged, new.n_registered)
-        np.testing.assert_equal([old.trajectory_error_mm, old.n_points3d, old.precision],
-                                [new.trajectory_error_mm, new.n_points3d, new.precision])
-    assert today.refracted_fraction == serial.sessions[0].refracted_fraction
+    assert [p.refracted for p in plans] == ["drop", "ends"]  # as each session recorded
+    assert plans[1].limits.max_pose_residual_mm == 4.0
+    assert {j.refracted for p in plans for j in capture_jobs(p, dataclasses.replace(
+        SETTINGS, refracted="observed"))} == {"observed"}  # --refracted overrides
+    today = check_session(plans[1].path, METHODS, seeds=SEEDS)  # its recorded "ends"
+    batch = serial.sessions[1]
+    for old, new in zip(today.methods, batch.methods, strict=True):
+        # every field, verdicts and the seeds' spread included (JSON: nan equals nan)
+        assert as_json(dataclasses.replace(new, model_dir="")) == as_json(old)
+        assert old.runs_converged.endswith(f"/{SEEDS}") and old.verdict.startswith(
+            "session verdict:")
+        assert len(old.verdicts) == old.n_images
+    assert today.refracted_fraction == batch.refracted_fraction
+    assert (today.online_verdict, today.limits) == (batch.online_verdict, batch.limits)
+    assert today.online_verdict == plans[1].online_verdict
 
 
 def test_colmap_export_opens_in_pycolmap_with_its_images(dataset: Path, tmp_path: Path) -> None:
@@ -239,3 +258,17 @@ def test_check_on_a_running_scheduler_writes_the_reports_and_models(dataset: Pat
     err = capsys.readouterr().err
     assert code == 0 and "every result is in the cache: no cluster started" in err, err
     assert "(10 from the cache)" in err
+
+
+def test_sfm_cache_key_holds_seeds_refracted_limits_and_capture_roles() -> None:
+    from acquisition.verdict import GeometryLimits
+
+    job = batch_tasks.SfmJob("s", "rlff-mono", "drop", {"seed": 0}, "", 3, GeometryLimits())
+    args = (["k1", "k2"], [{"p": 1}, {"p": 2}], [(0, 1, "planned"), (1, 1, "planned")])
+    base = batch_tasks.sfm_cache_fields(job, *args)
+    assert batch_tasks.sfm_cache_fields(job, *args) == base
+    for changed in (dataclasses.replace(job, seeds=1), dataclasses.replace(job, refracted="ends"),
+                    dataclasses.replace(job, limits=GeometryLimits(max_pose_residual_mm=4.0))):
+        assert batch_tasks.sfm_cache_fields(changed, *args) != base
+    assert batch_tasks.sfm_cache_fields(job, *args[:2], [(0, 1, "planned"), (1, 2, "recapture")]
+                                        ) != base

@@ -118,14 +118,12 @@ def open_cluster(args: argparse.Namespace) -> Any:
 
 
 def to_session_checks(sessions: list[Any]) -> list[Any]:
-    """Dataset outcomes as :class:`acquisition.report.SessionCheck` (for the plots)."""
-    from acquisition.report import MethodResult, SessionCheck
+    """Dataset outcomes as :class:`acquisition.report.SessionCheck` (the per-session report:
+    tables, verdicts, plots); the method records are the same objects."""
+    from acquisition.report import SessionCheck
 
-    return [SessionCheck(s.name, s.arm_m, s.refracted_fraction, [MethodResult(
-        m.method, m.converged, m.n_images, m.n_registered, m.features_per_image, m.precision,
-        m.matching_score, m.n_points3d, m.track_length, m.trajectory_error_mm,
-        m.trajectory_error_deg, m.registered, m.estimated_m, m.position_error_mm)
-        for m in s.methods], s.warnings) for s in sessions]
+    return [SessionCheck(s.name, s.arm_m, s.refracted_fraction, s.methods, s.warnings,
+                         s.online_verdict, s.limits) for s in sessions]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -148,6 +146,9 @@ def run(args: argparse.Namespace) -> int:
     from acquisition.results_cache import ResultsCache, default_cache_dir
 
     console = Console(stderr=True, soft_wrap=True)
+    if args.seeds < 1:
+        console.print(f"[red]bad argument[/]: --seeds {args.seeds}: give 1 or more")
+        return EXIT_CLUSTER
     try:
         files = session_paths(args.sessions)
     except DatasetError as e:
@@ -157,7 +158,8 @@ def run(args: argparse.Namespace) -> int:
     cache_root = args.cache_dir or default_cache_dir()
     cache = ResultsCache(cache_root)
     cache.remove_stale_temporaries()
-    settings = CheckSettings(tuple(args.methods), args.rlff_mode, args.refracted or "drop")
+    settings = CheckSettings(tuple(args.methods), args.rlff_mode, args.refracted,
+                             seeds=args.seeds)
     models = None if args.no_export else out / "colmap"
     t0 = time.perf_counter()
     console.print(f"reading the index of {len(files)} session files ...")
