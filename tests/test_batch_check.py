@@ -3,6 +3,7 @@ and faults (a failing capture, a worker killed mid-task, Ctrl-C)."""
 
 from __future__ import annotations
 
+import csv
 import dataclasses
 import functools
 import json
@@ -243,17 +244,25 @@ def test_check_on_a_running_scheduler_writes_the_reports_and_models(dataset: Pat
 
     address = cluster.client.scheduler.address
     code = main(["check", str(dataset), "--scheduler", address, "--methods", "sift-mono",
-                 "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path / "rep")])
+                 "--seeds", "2", "--cache-dir", str(tmp_path / "cache"), "--out",
+                 str(tmp_path / "rep")])
     err = capsys.readouterr().err
     assert code == 0, err
     assert f"running on scheduler {address}" in err and "counted once" in err
     assert (tmp_path / "rep" / "dataset.html").is_file()
     assert (tmp_path / "rep" / "index.html").is_file()
+    verdicts = list(csv.DictReader((tmp_path / "rep" / "verdicts.csv").open()))
+    assert len(verdicts) == 10 and {v["method"] for v in verdicts} == {"sift-mono"}
+    assert all(v["reason"] for v in verdicts)
+    metrics = list(csv.DictReader((tmp_path / "rep" / "metrics.csv").open()))
+    assert [m["runs_converged"][-2:] for m in metrics] == ["/2", "/2"]
+    assert all(m["verdict"].startswith("session verdict:") for m in metrics)
+    assert len(list((tmp_path / "rep").glob("residuals_*.png"))) == 2
     assert list((tmp_path / "rep" / "colmap").glob("*/sift-mono/sparse/0/images.bin"))
     assert cluster.n_workers() == 2  # connecting and disconnecting left the cluster running
     # the same command again: plans and results are cached, so no scheduler is even needed
     code = main(["check", str(dataset), "--scheduler", "tcp://127.0.0.1:9", "--methods",
-                 "sift-mono", "--cache-dir", str(tmp_path / "cache"), "--out",
+                 "sift-mono", "--seeds", "2", "--cache-dir", str(tmp_path / "cache"), "--out",
                  str(tmp_path / "rep")])
     err = capsys.readouterr().err
     assert code == 0 and "every result is in the cache: no cluster started" in err, err
@@ -272,3 +281,10 @@ def test_sfm_cache_key_holds_seeds_refracted_limits_and_capture_roles() -> None:
         assert batch_tasks.sfm_cache_fields(changed, *args) != base
     assert batch_tasks.sfm_cache_fields(job, *args[:2], [(0, 1, "planned"), (1, 2, "recapture")]
                                         ) != base
+
+
+def test_seeds_below_one_is_a_bad_argument(tmp_path: Path, capsys) -> None:
+    from acquisition.cli import main
+
+    assert main(["check", str(tmp_path), "--seeds", "0", "--workers", "0"]) == 2
+    assert "--seeds 0" in capsys.readouterr().err
