@@ -93,3 +93,29 @@ def test_plans_are_kept_per_exact_file(tmp_path: Path) -> None:
     f.write_bytes(b"not an mcap either!")  # changed: planned again
     os.utime(f, ns=(1, 1))
     assert load_plan(f, cache) is None
+
+
+@pytest.mark.timeout(300)
+def test_plan_carries_the_recorded_online_verdict_refracted_mode_and_limits(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import dataclasses
+
+    from acquisition.report import check_session
+    from rlff import session_format as sf
+    from tests.batch_fixtures import make_sessions
+
+    quality = {"rlff_refracted": "observed", "max_pose_residual_deg": 2.5}
+    (path,) = make_sessions(tmp_path, 1, n_poses=4, quality={0: quality})
+    plan = plan_session(path)
+    assert not plan.error and plan.online_verdict == ""  # no on-line check ran
+    assert plan.refracted == "observed" and plan.limits.max_pose_residual_deg == 2.5
+    assert [(c.pose_index, c.attempt, c.role) for c in plan.captures][:2] == [
+        (0, 1, "planned"), (1, 1, "planned")]
+    final = {"pose_index": -1, "final": True, "session_verdict": "bad",
+             "reason": "pose 2: pose residual 9.0 mm > 5 mm"}
+    read = sf.read_session  # as if the on-line check had recorded its end-of-session verdict
+    monkeypatch.setattr(sf, "read_session", lambda p: dataclasses.replace(
+        read(p), quality=[{"pose_index": 0}, final]))
+    plan = plan_session(path)
+    assert plan.online_verdict == "bad: pose 2: pose residual 9.0 mm > 5 mm"
+    assert check_session(path, ("sift-mono",), seeds=1).online_verdict == plan.online_verdict
