@@ -113,7 +113,8 @@ def main() -> None:
         from benchmarks.paper_tables_dask import run as run_dask
 
         run_dask(seqs, OBJECTS, poses_for, args.captures, args.workers, args.refracted,
-                 args.sessions_dir or Path(tempfile.mkdtemp(prefix="paper_tables_")))
+                 args.sessions_dir or Path(tempfile.mkdtemp(prefix="paper_tables_")),
+                 args.seeds)
         return
     methods = [*METHODS, *(f"{m} +priors" for m in METHODS if args.pose_priors)]
     results: dict[str, list] = {m: [] for m in methods}

@@ -46,8 +46,9 @@ def record_sequence(obj_spec: list[dict[str, Any]], poses_ur: list[list[float]],
 
 
 def run(seqs: list[tuple[str, str]], objects: dict[str, Any], poses: Any, n_captures: int,
-        workers: int, refracted: str, sessions_dir: Path) -> None:
-    """Record (when ``sessions_dir`` has no sessions yet) and check; prints Tables I and II."""
+        workers: int, refracted: str, sessions_dir: Path, seeds: int = 3) -> None:
+    """Record (when ``sessions_dir`` has no sessions yet) and check with ``seeds`` mapper seeds
+    per method; prints Tables I and II."""
     t0 = time.perf_counter()
     cluster = local_cluster(workers) if workers > 0 else None
     try:
@@ -65,7 +66,7 @@ def run(seqs: list[tuple[str, str]], objects: dict[str, Any], poses: Any, n_capt
             print(f"recorded {len(jobs)} sequences in {time.perf_counter() - t0:.0f} s "
                   f"into {sessions_dir}", flush=True)
         plans = find_duplicates([plan_session(p) for p in session_paths([sessions_dir])])
-        settings = CheckSettings(METHODS, refracted=refracted)
+        settings = CheckSettings(METHODS, refracted=refracted, seeds=seeds)
         t1 = time.perf_counter()
         if cluster is None:
             result = run_serial(plans, settings, None, True, None)
@@ -78,7 +79,7 @@ def run(seqs: list[tuple[str, str]], objects: dict[str, Any], poses: Any, n_capt
     print(f"\n{len(result.sessions)} sequences x {n_captures} captures checked in "
           f"{time.perf_counter() - t1:.0f} s ({where}); {len(result.failures)} failures\n")
     print("Table I (mean ± sd over sequences)")
-    print(markdown(table_one(result.sessions), ("method", "passed", *TABLE1)))
+    print(markdown(table_one(result.sessions), ("method", "passed", "verdict_good", *TABLE1)))
     print("Table II: relative trajectory error, converged sequences (mean ± sd)")
     print(markdown(table_two(result.sessions), ("method", "n_converged", *TABLE2)))
     for f in result.failures:
