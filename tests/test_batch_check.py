@@ -43,7 +43,9 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two small sessions of 5 captures and a .recovered copy of the first; the second's
     on-line check was configured with other refracted handling and limits than the default."""
     d = tmp_path_factory.mktemp("dataset")
-    first, _ = make_sessions(d, 2, n_poses=5, quality={1: RECORDED_QUALITY})
+    # 960 x 672: large enough that SfM registers every capture (residuals are compared)
+    first, _ = make_sessions(d, 2, n_poses=5, lenslet_px=(960, 672),
+                             quality={1: RECORDED_QUALITY})
     shutil.copy(first, first.with_name(first.stem + ".recovered.mcap"))
     return d
 
@@ -99,6 +101,8 @@ def test_two_workers_give_the_serial_results_and_todays_check(dataset: Path, clu
         assert old.runs_converged.endswith(f"/{SEEDS}") and old.verdict.startswith(
             "session verdict:")
         assert len(old.verdicts) == old.n_images
+    judged = [v["residual_mm"] for m in batch.methods for v in m.verdicts if "residual_mm" in v]
+    assert len(judged) >= 5  # the comparison covers real residuals, not only "unregistered"
     assert today.refracted_fraction == batch.refracted_fraction
     assert (today.online_verdict, today.limits) == (batch.online_verdict, batch.limits)
     assert today.online_verdict == plans[1].online_verdict
