@@ -41,7 +41,9 @@ from rlff.sfm import FrameFeatures, SfmOptions, ViewFeatures
 from rlff.sfm.export import export_colmap, to_uint8_rgb
 from rlff.sfm.features import PinholeView
 
-TASK_VERSION = 2  #: bump when what a task computes changes (invalidates cached entries)
+#: bump when what a task computes changes (invalidates that kind's cached entries)
+TASK_VERSION = 1  #: capture tasks
+SFM_VERSION = 2  #: SfM tasks (2: seeds, verdicts, pose+orientation alignment)
 
 
 @dataclass(frozen=True)
@@ -315,7 +317,7 @@ def sfm_cache_fields(job: SfmJob, capture_keys: list[str], arm_poses: list[dict[
     """The SfM entry's key: the captures used (their cache keys, in order), their arm poses
     and pose index / attempt / role, the method, the refracted mode, the SfM options, the
     seeds and the verdict's limits."""
-    return {"kind": "sfm", "version": TASK_VERSION, "captures": list(capture_keys),
+    return {"kind": "sfm", "version": SFM_VERSION, "captures": list(capture_keys),
             "arm_poses": [canonical_json(p) for p in arm_poses], "method": job.method,
             "refracted": job.refracted, "options": job.options, "seeds": job.seeds,
             "limits": dataclasses.asdict(job.limits),
