@@ -25,7 +25,7 @@ from acquisition.exitcodes import (
 )
 from drivers.errors import DriverError
 from rlff.lytro.container import LfrFormatError
-from rlff.session_format import SessionFileError
+from rlff.session import SessionFileError
 
 # The order of `rlff-capture --help`: the session commands first, then the analysis ones.
 FIRST = ("run", "plan", "info", "recover", "emulate", "doctor")

@@ -22,7 +22,7 @@ from acquisition.hardware import build_hardware
 from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
 from acquisition.recorder import SessionRecorder
 from drivers.clock import Clock, SystemClock
-from rlff import session_format as sf
+from rlff import session as sf
 
 
 class ResumeError(ValueError):

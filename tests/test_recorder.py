@@ -10,13 +10,13 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 
 from acquisition.recorder import SessionRecorder
-from acquisition.recover import RecoverError, recover
 from drivers.base import ArmState, CapturedFile
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.geometry import Pose
 from rlff.lytro.container import sha256_hex
 from rlff.lytro.container_write import write_lfr
+from rlff.session import RecoverError, recover
 
 
 def _lfr(seed: int, n_bytes: int = 4000) -> bytes:

@@ -7,7 +7,7 @@ from pathlib import Path
 from typing import Any
 
 from acquisition.exitcodes import EXIT_OK, console
-from acquisition.recover import recover
+from rlff.session import recover
 
 COMMAND = "recover"
 
@@ -22,6 +22,8 @@ def run(args: argparse.Namespace) -> int:
     r = recover(args.file, args.out)
     if r.was_complete:
         console.print(f"{r.source} was already complete; copied anyway")
+    for d in r.dropped:
+        console.print(f"[yellow]dropped[/]: {d}")
     console.print(f"recovered {r.messages} messages, {r.attachments} attachments, "
                   f"{r.metadata} metadata records (stopped at: {r.stopped_at})\n"
                   f"wrote [bold]{r.output}[/]; continue the session with "

@@ -1,0 +1,261 @@
+"""Live view of a running session in Foxglove, through ``foxglove-sdk``'s WebSocket server.
+
+The recorder calls :meth:`LiveView.listener` after each message it has written to the file;
+the listener only puts the message in a bounded queue (``put_nowait``: when the queue is full
+the *live* copy is dropped and counted; the file already has it). One publisher thread takes
+messages from the queue and publishes them on the server:
+
+- every file topic, same name, schema and JSON bytes (``/arm/pose``, ``/tf``, ``/capture``,
+  ``/camera/preview``, ``/quality/status``, ``/sfm/*`` ...);
+- ``/live/plan`` (``foxglove.SceneUpdate``): the planned path and a frustum per planned pose,
+  captured ones green, the current target highlighted;
+- ``/camera/calibration`` (``foxglove.CameraCalibration``): pinhole model of the preview
+  image (central view), sent with every preview;
+- ``/log`` (``foxglove.Log``): session events and quality decisions.
+
+The server's own per-client queue (``message_backlog_size``) bounds what a slow client can
+hold back: a stalled or absent client never slows the capture.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import queue
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import foxglove
+import numpy as np
+from foxglove import Channel, Context, Schema
+from foxglove.channels import CameraCalibrationChannel, LogChannel, SceneUpdateChannel
+from foxglove.messages import (
+    CameraCalibration,
+    Color,
+    LinePrimitive,
+    LinePrimitiveLineType,
+    Log,
+    LogLevel,
+    Point3,
+    SceneEntity,
+    SceneUpdate,
+    Timestamp,
+)
+from foxglove.websocket import Capability
+
+from rlff import session as S
+from rlff.geometry import Pose
+
+TOPIC_PLAN = "/live/plan"
+TOPIC_CALIBRATION = "/camera/calibration"
+TOPIC_LOG = "/log"
+_LEVELS = {"abort": LogLevel.Error, "arm_fault": LogLevel.Error,
+           "quality_check_failed": LogLevel.Warning, "interrupted": LogLevel.Warning,
+           "camera_reconnected": LogLevel.Warning}
+_GREY, _GREEN = Color(r=0.6, g=0.6, b=0.6, a=0.8), Color(r=0.1, g=0.8, b=0.2, a=1.0)
+_TARGET, _PATH = Color(r=1.0, g=0.8, b=0.0, a=1.0), Color(r=0.3, g=0.5, b=1.0, a=1.0)
+
+
+class LiveError(RuntimeError):
+    """The live server could not start (e.g. the port is in use)."""
+
+
+def parse_host_port(text: str) -> tuple[str, int]:
+    """``HOST:PORT`` (or ``:PORT``, ``PORT``) -> (host, port). Raises ValueError."""
+    host, _, port = text.rpartition(":")
+    try:
+        port_n = int(port)
+    except ValueError:
+        raise ValueError(f"--live {text!r}: expected HOST:PORT, e.g. 127.0.0.1:8765") from None
+    if not 0 <= port_n <= 65535:
+        raise ValueError(f"--live {text!r}: port must be 0..65535")
+    return host or "127.0.0.1", port_n
+
+
+def _ts(wall_ns: int) -> Timestamp:
+    return Timestamp(sec=wall_ns // 1_000_000_000, nsec=wall_ns % 1_000_000_000)
+
+
+def frustum_points(pose: Pose, hfov_rad: float, aspect: float, depth_m: float) -> list[Point3]:
+    """Line-list points of a camera frustum (OpenCV axes: +z forward) in the parent frame."""
+    hw = depth_m * math.tan(hfov_rad / 2)
+    hh = hw / aspect
+    apex = np.zeros(3)
+    corners = [np.array([sx * hw, sy * hh, depth_m]) for sx, sy in
+               ((-1, -1), (1, -1), (1, 1), (-1, 1))]
+    segs = [(apex, c) for c in corners] + [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+    pts = pose.apply(np.array([p for seg in segs for p in seg]))
+    return [Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in pts]
+
+
+class LiveView:
+    """A WebSocket server publishing the session as it is recorded. Start with :meth:`start`
+    (raises LiveError); :meth:`listener` never blocks; :meth:`close` stops everything."""
+
+    def __init__(self, host: str, port: int, poses: Sequence[Pose], *,
+                 queue_size: int = 1000, client_backlog: int = 256, hfov_deg: float = 60.0,
+                 frustum_depth_m: float = 0.04) -> None:
+        self.host, self.port = host, port
+        self.poses = list(poses)
+        self.hfov_rad = math.radians(hfov_deg)
+        self.frustum_depth_m = frustum_depth_m
+        self.client_backlog = client_backlog
+        self.dropped = 0
+        self.published = 0
+        self._queue: queue.Queue[tuple[str, int, bytes] | None] = queue.Queue(queue_size)
+        self._captured: set[int] = set()
+        self._target = 0
+        self._aspect = 4 / 3
+        self._server: Any = None
+        self._thread: threading.Thread | None = None
+        self._channels: dict[str, Channel] = {}
+
+    # ---- lifetime ------------------------------------------------------------------------
+    def start(self, *, capabilities: list[Capability] | None = None,
+              server_listener: Any = None,
+              playback_time_range: tuple[int, int] | None = None) -> LiveView:
+        """Start the server and the publisher thread. Raises LiveError (port in use, bad
+        host). The keyword arguments are passed to ``foxglove.start_server`` (replay)."""
+        self._ctx = Context()
+        try:
+            self._server = foxglove.start_server(
+                name="rlff-capture", host=self.host, port=self.port, context=self._ctx,
+                message_backlog_size=self.client_backlog, capabilities=capabilities,
+                server_listener=server_listener, playback_time_range=playback_time_range)
+        except Exception as e:  # the SDK raises its own error types for bind failures
+            raise LiveError(f"live view: cannot listen on {self.host}:{self.port} ({e})") from e
+        self.port = self._server.port
+        for topic, schema_name in S.TOPIC_SCHEMAS.items():
+            self._channels[topic] = Channel(
+                topic, schema=Schema(name=schema_name, encoding="jsonschema",
+                                     data=json.dumps(S.SCHEMAS[schema_name]).encode()),
+                message_encoding="json", context=self._ctx)
+        self._plan = SceneUpdateChannel(TOPIC_PLAN, context=self._ctx)
+        self._calibration = CameraCalibrationChannel(TOPIC_CALIBRATION, context=self._ctx)
+        self._log = LogChannel(TOPIC_LOG, context=self._ctx)
+        self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
+        self._thread.start()
+        self._queue.put_nowait((TOPIC_PLAN, 0, b""))  # first picture of the plan
+        return self
+
+    @property
+    def url(self) -> str:
+        return f"ws://{self.host}:{self.port}"
+
+    def close(self) -> None:
+        """Publish what is queued, stop the thread and the server. Safe to call twice."""
+        if self._thread is not None:
+            self._queue.put(None)
+            self._thread.join(timeout=10)
+            self._thread = None
+        if self._server is not None:
+            self._server.stop()
+            self._server = None
+
+    def __enter__(self) -> LiveView:
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # ---- capture thread ------------------------------------------------------------------
+    def listener(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Hand one recorded message to the live view; never blocks (drops when full)."""
+        try:
+            self._queue.put_nowait((topic, log_time_ns, data))
+        except queue.Full:
+            self.dropped += 1
+
+    def publish_now(self, topic: str, log_time_ns: int, data: bytes) -> None:
+        """Publish in the calling thread (replay: the player owns the pace)."""
+        self._publish(topic, log_time_ns, data)
+
+    def broadcast_time(self, t_ns: int) -> None:
+        if self._server is not None:
+            self._server.broadcast_time(t_ns)
+
+    def broadcast_playback_state(self, state: Any) -> None:
+        if self._server is not None:
+            self._server.broadcast_playback_state(state)
+
+    # ---- publisher thread ----------------------------------------------------------------
+    def _run(self) -> None:
+        while (item := self._queue.get()) is not None:
+            topic, t_ns, data = item
+            try:
+                self._publish(topic, t_ns, data)
+            except Exception:  # noqa: BLE001 - one bad message must not end the live view
+                self.dropped += 1
+
+    def _publish(self, topic: str, t_ns: int, data: bytes) -> None:
+        if topic == TOPIC_PLAN:
+            self._plan.log(self._scene(t_ns))
+            return
+        channel = self._channels.get(topic)
+        if channel is not None:
+            channel.log(data, log_time=t_ns)
+            self.published += 1
+        if topic == S.TOPIC_CAPTURE:
+            body = json.loads(data)
+            if body.get("status") == "ok" and body.get("role", "planned") == "planned":
+                self._captured.add(int(body["pose_index"]))
+                self._target = next((n for n in range(len(self.poses))
+                                     if n not in self._captured), len(self.poses))
+            self._plan.log(self._scene(t_ns), log_time=t_ns)
+        elif topic == S.TOPIC_PREVIEW:
+            self._calibration.log(self._camera_calibration(json.loads(data), t_ns),
+                                  log_time=t_ns)
+        elif topic in (S.TOPIC_EVENT, S.TOPIC_DECISION, S.TOPIC_QUALITY):
+            self._log.log(self._log_message(topic, json.loads(data), t_ns), log_time=t_ns)
+
+    def _scene(self, t_ns: int) -> SceneUpdate:
+        ts = _ts(t_ns)
+        lines = [LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=2.0,
+                               scale_invariant=True, color=_PATH,
+                               points=[Point3(x=float(p.translation_m[0]),
+                                              y=float(p.translation_m[1]),
+                                              z=float(p.translation_m[2]))
+                                       for p in self.poses])]
+        for n, pose in enumerate(self.poses):
+            colour = _TARGET if n == self._target else \
+                _GREEN if n in self._captured else _GREY
+            lines.append(LinePrimitive(
+                type=LinePrimitiveLineType.LineList, color=colour, scale_invariant=True,
+                thickness=4.0 if n == self._target else 1.5,
+                points=frustum_points(pose, self.hfov_rad, self._aspect,
+                                      self.frustum_depth_m)))
+        return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=S.BASE_FRAME,
+                                                 id="plan", lines=lines)])
+
+    def _camera_calibration(self, preview: dict[str, Any], t_ns: int) -> CameraCalibration:
+        img = cv2.imdecode(np.frombuffer(base64.b64decode(preview["data"]), np.uint8),
+                           cv2.IMREAD_UNCHANGED)
+        h, w = (img.shape[0], img.shape[1]) if img is not None else (224, 320)
+        self._aspect = w / h
+        f_px = (w / 2) / math.tan(self.hfov_rad / 2)
+        cx, cy = (w - 1) / 2, (h - 1) / 2
+        return CameraCalibration(
+            timestamp=_ts(t_ns), frame_id=S.CAMERA_FRAME, width=w, height=h,
+            distortion_model="plumb_bob", D=[0.0] * 5,
+            K=[f_px, 0, cx, 0, f_px, cy, 0, 0, 1], R=[1, 0, 0, 0, 1, 0, 0, 0, 1],
+            P=[f_px, 0, cx, 0, 0, f_px, cy, 0, 0, 0, 1, 0])
+
+    @staticmethod
+    def _log_message(topic: str, body: dict[str, Any], t_ns: int) -> Log:
+        if topic == S.TOPIC_EVENT:
+            kind = str(body.get("kind", ""))
+            return Log(timestamp=_ts(t_ns), level=_LEVELS.get(kind, LogLevel.Info),
+                       name="session", message=f"{kind}: {body.get('message', '')}")
+        if topic == S.TOPIC_DECISION:
+            return Log(timestamp=_ts(t_ns), level=LogLevel.Warning, name="quality",
+                       message=f"{body.get('action')} at pose {body.get('pose_index')}: "
+                               f"{body.get('reason', '')}")
+        passed = bool(body.get("passed"))
+        return Log(timestamp=_ts(t_ns), level=LogLevel.Info if passed else LogLevel.Warning,
+                   name="quality",
+                   message=f"pose {body.get('pose_index')}/{body.get('attempt')}: "
+                           f"{'registered' if body.get('registered') else 'not registered'}, "
+                           f"{body.get('reason', '')}")
