@@ -88,6 +88,21 @@ class EmulateSection(StrictModel):
                             "simulated world (scene) at the arm's reported pose")
 
 
+class LiveSection(StrictModel):
+    """Live view in Foxglove during ``rlff-capture run`` (a foxglove-sdk WebSocket server)."""
+
+    enabled: bool = Field(True, description="serve the session live while it is recorded")
+    host: str = Field("127.0.0.1", min_length=1, max_length=253,
+                      description="interface to listen on (loopback: this machine only)")
+    port: int = Field(8765, ge=0, le=65535, description="0 picks a free port")
+    queue_size: int = Field(1000, ge=1, le=100_000, description="messages waiting for the "
+                            "live view; when full, live copies are dropped (never the file's)")
+    client_backlog: int = Field(256, ge=1, le=100_000,
+                                description="messages queued per client before it drops")
+    hfov_deg: float = Field(60.0, gt=0, lt=180, description="preview field of view for the "
+                            "frusta and the camera calibration shown live")
+
+
 class SessionConfig(BaseModel):
     """The whole session. ``source_path`` and ``raw`` remember where it came from."""
 
@@ -101,6 +116,7 @@ class SessionConfig(BaseModel):
     trajectory: TrajectorySpec
     scene: SceneSettings | None = None
     quality: QualitySection = Field(default_factory=QualitySection)
+    live: LiveSection = Field(default_factory=LiveSection)
     emulate: EmulateSection = Field(default_factory=EmulateSection)
     source_path: Path | None = Field(None, exclude=True)
 

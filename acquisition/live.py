@@ -259,3 +259,23 @@ class LiveView:
                    message=f"pose {body.get('pose_index')}/{body.get('attempt')}: "
                            f"{'registered' if body.get('registered') else 'not registered'}, "
                            f"{body.get('reason', '')}")
+
+
+def start_live(settings: Any, poses: Sequence[Pose], listeners: list[Any],
+               note: Any = None) -> LiveView | None:
+    """Start the live view from a ``live:`` config section and hook it into ``listeners``
+    (the recorder's). Returns None, after telling ``note(message)``, when it cannot start:
+    the session goes on without it (a live view is never worth a lost session)."""
+    view = LiveView(settings.host, settings.port, poses, queue_size=settings.queue_size,
+                    client_backlog=settings.client_backlog, hfov_deg=settings.hfov_deg)
+    try:
+        view.start()
+    except LiveError as e:
+        if note is not None:
+            note(f"{e}; the session goes on without a live view")
+        return None
+    listeners.append(view.listener)
+    if note is not None:
+        note(f"live view: {view.url} (Foxglove: Open connection -> Foxglove WebSocket; "
+             "layout configs/foxglove_layout.json)")
+    return view

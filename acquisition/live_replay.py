@@ -19,6 +19,7 @@ from foxglove.websocket import (
     PlaybackControlRequest,
     PlaybackState,
     PlaybackStatus,
+    ServerListener,
 )
 
 from acquisition.live import LiveView
@@ -26,7 +27,7 @@ from rlff import session as S
 from rlff.geometry import Pose
 
 
-class SessionPlayer:
+class SessionPlayer(ServerListener):
     """Plays one session file on a :class:`LiveView`. :meth:`run` blocks until :meth:`stop`
     (or Ctrl-C); raises SessionFileError for unreadable files, LiveError when the port is
     taken."""
@@ -62,6 +63,11 @@ class SessionPlayer:
             if request.seek_time is not None:
                 self.seek(request.seek_time)
             return self._state(did_seek, request.request_id)
+
+    @property
+    def next_index(self) -> int:
+        """Index in :attr:`messages` of the next message to publish."""
+        return self._next
 
     def seek(self, t_ns: int) -> None:
         """Jump to ``t_ns``: the next message published is the first at or after it."""

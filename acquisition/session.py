@@ -19,6 +19,7 @@ from typing import Any
 
 from acquisition.config import SessionConfig
 from acquisition.hardware import build_hardware
+from acquisition.live import start_live
 from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
 from acquisition.recorder import SessionRecorder
 from drivers.clock import Clock, SystemClock
@@ -101,6 +102,7 @@ class SessionRuntime:
     progress: ProgressSink | None = None
     quality: QualityPlan | None = None
     operator: Callable[[str], bool] | None = None
+    live: bool = False  # serve the session live when config.live.enabled (the CLI sets it)
 
 
 def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
@@ -146,6 +148,9 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                 recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
                                 calibration)
             recorder.checkpoint()
+            live = start_live(config.live, poses, recorder.listeners,
+                              rt.progress.note if rt.progress else None) \
+                if rt.live and config.live.enabled else None
             quality = rt.quality.start(quality_tar, recorder) \
                 if rt.quality and quality_tar is not None else None
             orchestrator = Orchestrator(arm, camera, sync, recorder, clock, config.capture,
@@ -156,6 +161,8 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                 if quality is not None:
                     with contextlib.suppress(Exception):  # closing twice after a failure is ok
                         quality.close()
+                if live is not None:
+                    live.close()
         finally:
             recorder.close()
     return SessionOutcome(path, result, previous.path if previous else None)

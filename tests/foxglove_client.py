@@ -32,7 +32,8 @@ def connect_retrying(url: str, timeout_s: float = 30.0, **kwargs: Any) -> Client
     deadline = time.monotonic() + timeout_s
     while True:
         try:
-            return connect(url, subprotocols=[SUBPROTOCOL], open_timeout=2, **kwargs)
+            ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=2, **kwargs)
+            return ws.__enter__()  # websockets wants the context-manager protocol
         except (OSError, TimeoutError):
             if time.monotonic() > deadline:
                 raise

@@ -1,4 +1,5 @@
-"""``rlff-capture run CONFIG [--out DIR] [--resume FILE] [--quality/--no-quality]``."""
+"""``rlff-capture run CONFIG [--out DIR] [--resume FILE] [--quality/--no-quality]
+[--live HOST:PORT | --no-live]``."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from typing import Any
 
 from acquisition.config import load_config
 from acquisition.exitcodes import EXIT_ABORTED, EXIT_INTERRUPTED, EXIT_OK, console
+from acquisition.live import parse_host_port
 from acquisition.progress import make_progress
 from acquisition.quality import quality_plan_for
 from acquisition.session import SessionRuntime, run_session
@@ -26,6 +28,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--resume", type=Path, help="continue an interrupted session file")
     p.add_argument("--quality", action=argparse.BooleanOptionalAction, default=None,
                    help="force the on-line quality check on or off")
+    live = p.add_mutually_exclusive_group()
+    live.add_argument("--live", metavar="HOST:PORT", help="serve the session live to Foxglove "
+                      "on HOST:PORT (default: the live: section, 127.0.0.1:8765)")
+    live.add_argument("--no-live", action="store_true", help="no live view")
 
 
 def _sigterm_as_interrupt(signum: int, frame: FrameType | None) -> None:
@@ -46,6 +52,11 @@ def run(args: argparse.Namespace) -> int:
     if args.quality is not None:
         config = config.model_copy(update={"quality": config.quality.model_copy(
             update={"enabled": args.quality})})
+    if args.live is not None or args.no_live:
+        host, port = parse_host_port(args.live) if args.live else (config.live.host,
+                                                                     config.live.port)
+        config = config.model_copy(update={"live": config.live.model_copy(
+            update={"enabled": not args.no_live, "host": host, "port": port})})
     progress = make_progress()
     console.print(f"session [bold]{config.session.name}[/]: {len(config.poses())} poses; "
                   f"connecting {config.arm.type} arm, {config.camera.type} camera"
@@ -54,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, _sigterm_as_interrupt)
     runtime = SessionRuntime(out_dir=args.out, resume=args.resume, progress=progress,
                              quality=quality_plan_for(config, progress),
-                             operator=operator_prompt)
+                             operator=operator_prompt, live=True)
     try:
         outcome = run_session(config, runtime=runtime)
     finally:
