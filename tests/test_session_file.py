@@ -169,7 +169,8 @@ def test_a_flipped_byte_anywhere_makes_info_exit_4(session, tmp_path, where, cap
         "lfr": lambda: _offset_in_attachment(path, S.capture_attachment_name(1, 1)),
         "calibration": lambda: _offset_in_attachment(path, S.CALIBRATION_ATTACHMENT),
         "metadata": lambda: blob.find(b"n_poses") + 7 + 4,  # the value "3"
-        "header": lambda: blob.find(b"rlff-capture"),  # only the data-section CRC covers it
+        "header": lambda: 8 + 9 + 4 + 4 + 2,  # in the Header's library name: only the
+        # data-section CRC covers it
         "summary": lambda: blob.rfind(b"/arm/pose"),  # the summary's copy of the channel
     }[where]()
     bad = _flip(path, offset, tmp_path / f"bad_{where}.mcap")

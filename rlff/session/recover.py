@@ -78,10 +78,8 @@ def copy_records(src: Path, writer: SessionWriter, *, metadata: bool, strict: bo
     ``metadata``: copy every metadata record (else only the ``rlff.digest:`` ones, which
     belong to attachments). ``strict``: raise SessionFileError naming the first damaged or
     missing record instead of dropping it (resume must not silently lose anything)."""
-    recorded = _recorded_hashes(src)
+    recorded, schemas, channels = _first_pass(src)
     rep = RecoveryReport(src, writer.path, 0, 0, 0, "end of file", is_complete(src))
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
     with src.open("rb") as fin:
         try:
             for rec in iter_records(fin):
@@ -104,17 +102,30 @@ def copy_records(src: Path, writer: SessionWriter, *, metadata: bool, strict: bo
     return rep
 
 
-def _recorded_hashes(src: Path) -> dict[str, str]:
+def _first_pass(src: Path) -> tuple[dict[str, str], dict[int, Schema], dict[int, Channel]]:
+    """The SHA-256 recorded for each attachment, and every schema and channel definition
+    found in intact chunks or the summary (a channel is defined once, in the chunk where it
+    is first used: if that chunk is damaged, the summary's copy still names its topic)."""
     out: dict[str, str] = {}
+    schemas: dict[int, Schema] = {}
+    channels: dict[int, Channel] = {}
+
+    def take(r: object) -> None:
+        if isinstance(r, Message):
+            _note(r.data, out)
+        elif isinstance(r, Schema):
+            schemas.setdefault(r.id, r)
+        elif isinstance(r, Channel):
+            channels.setdefault(r.id, r)
+
     with src.open("rb") as f:
         try:
             for rec in iter_records(f, skip_attachments=True):
                 if rec.opcode == Opcode.CHUNK:
                     for r in rec.records or []:
-                        if isinstance(r, Message):
-                            _note(r.data, out)
-                elif rec.opcode == Opcode.MESSAGE:
-                    _note(Message.read(ReadDataStream(BytesIO(rec.body)), rec.length).data, out)
+                        take(r)
+                elif rec.opcode in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
+                    take(_top_level(rec))
                 elif rec.opcode == Opcode.METADATA and rec.metadata is not None and \
                         rec.crc_ok is not False and \
                         rec.metadata.name.startswith(L.DIGEST_METADATA_PREFIX):
@@ -122,7 +133,16 @@ def _recorded_hashes(src: Path) -> dict[str, str]:
                         rec.metadata.metadata.get("sha256", "")
         except (Truncated, ValueError):
             pass
-    return out
+    return out, schemas, channels
+
+
+def _top_level(rec: RawRecord) -> Schema | Channel | Message:
+    stream = ReadDataStream(BytesIO(rec.body))
+    if rec.opcode == Opcode.SCHEMA:
+        return Schema.read(stream)
+    if rec.opcode == Opcode.CHANNEL:
+        return Channel.read(stream)
+    return Message.read(stream, rec.length)
 
 
 def _note(data: bytes, out: dict[str, str]) -> None:
@@ -146,12 +166,8 @@ def _copy(rec: RawRecord, writer: SessionWriter, recorded: dict[str, str],
             return
         for r in rec.records:
             _copy_inner(r, writer, schemas, channels, rep)
-    elif rec.opcode in (Opcode.SCHEMA, Opcode.CHANNEL, Opcode.MESSAGE):  # unchunked files
-        stream = ReadDataStream(BytesIO(rec.body))
-        inner = Schema.read(stream) if rec.opcode == Opcode.SCHEMA else \
-            Channel.read(stream) if rec.opcode == Opcode.CHANNEL else \
-            Message.read(stream, rec.length)
-        _copy_inner(inner, writer, schemas, channels, rep)
+    elif rec.opcode == Opcode.MESSAGE:  # unchunked files (older sessions)
+        _copy_inner(_top_level(rec), writer, schemas, channels, rep)
     elif rec.opcode == Opcode.ATTACHMENT:
         a = rec.attachment
         if a is None or rec.crc_ok is False:
@@ -173,22 +189,19 @@ def _copy(rec: RawRecord, writer: SessionWriter, recorded: dict[str, str],
 
 def _copy_inner(r: object, writer: SessionWriter, schemas: dict[int, Schema],
                 channels: dict[int, Channel], rep: RecoveryReport) -> None:
-    if isinstance(r, Schema):
-        schemas[r.id] = r
-    elif isinstance(r, Channel):
-        channels[r.id] = r
-        s = schemas.get(r.schema_id)
-        writer.channel_for(r.topic, s.name if s else "", s.encoding if s else "",
-                           s.data if s else b"", r.message_encoding)
-    elif isinstance(r, Message) and r.channel_id in channels:
-        topic = channels[r.channel_id].topic
-        if topic == L.TOPIC_CAPTURE:
-            try:
-                ok = L.digest_ok(json.loads(r.data))
-            except ValueError:
-                ok = False
-            if ok is False:
-                rep.dropped.append("a /capture event that fails its digest")
-                return
-        writer.message(topic, bytes(r.data), r.log_time, r.publish_time)
-        rep.messages += 1
+    if not isinstance(r, Message) or r.channel_id not in channels:
+        return  # schemas and channels are known from the first pass
+    ch = channels[r.channel_id]
+    s = schemas.get(ch.schema_id)
+    writer.channel_for(ch.topic, s.name if s else "", s.encoding if s else "",
+                       s.data if s else b"", ch.message_encoding)
+    if ch.topic == L.TOPIC_CAPTURE:
+        try:
+            ok = L.digest_ok(json.loads(r.data))
+        except ValueError:
+            ok = False
+        if ok is False:
+            rep.dropped.append("a /capture event that fails its digest")
+            return
+    writer.message(ch.topic, bytes(r.data), r.log_time, r.publish_time)
+    rep.messages += 1

@@ -1,8 +1,14 @@
-"""Write a session MCAP through the ``mcap`` library's public :class:`mcap.writer.Writer`.
+"""Write a session MCAP through ``foxglove-sdk``'s public MCAP writer (``foxglove.open_mcap``).
 
 Messages go into zstd chunks (message + chunk indexes, statistics, summary); attachments are
 raw records outside the chunks, indexed in the summary. Every CRC the format has is written:
 chunk CRCs, attachment CRCs, the summary CRC and the data-section CRC.
+
+Why this writer and not the ``mcap`` library's: its attachments are written from Rust without
+the Python-side copies the ``mcap`` writer makes (four copies of a 52 MB LFR), which keeps
+LFR recording at the speed of a plain ``write`` + ``fsync`` (``benchmarks/bench_capture.py``).
+Each writer has its own ``foxglove.Context``, so nothing else logged in the process (the live
+view, other sessions) reaches the file.
 
 Crash safety: :meth:`SessionWriter.checkpoint` closes the open chunk (``Writer.flush``) and
 fsyncs; the recorder calls it after every capture, so ``kill -9`` loses at most what was
@@ -16,9 +22,10 @@ import json
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
-from mcap.writer import CompressionType, IndexType, Writer
+from foxglove import Channel, Context, Schema, open_mcap
+from foxglove.mcap import MCAPCompression, MCAPWriteOptions
 
 import rlff.session.layout as L
 
@@ -26,8 +33,7 @@ import rlff.session.layout as L
 MessageListener = Callable[[str, int, bytes], None]
 
 CHUNK_SIZE_BYTES = 4 * 1024 * 1024
-_COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4,
-                "none": CompressionType.NONE}
+_COMPRESSION = {"zstd": MCAPCompression.Zstd, "lz4": MCAPCompression.Lz4, "none": None}
 
 
 class SessionWriter:
@@ -43,21 +49,25 @@ class SessionWriter:
         self.path = Path(path)
         self._fsync = fsync
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file: BinaryIO = open(self.path, "xb")  # noqa: SIM115 - closed in close()
-        self._writer = Writer(self._file, chunk_size=chunk_size_bytes,
-                              compression=_COMPRESSION[compression],
-                              index_types=IndexType.ALL, use_chunking=True,
-                              enable_crcs=True, enable_data_crcs=True)
-        self._writer.start(profile="", library=library)
-        self._channels: dict[str, int] = {}
-        self._seq: dict[str, int] = {}
+        if self.path.exists():
+            raise FileExistsError(f"{self.path} exists; a session file is never overwritten")
+        self._ctx = Context()
+        options = MCAPWriteOptions(
+            compression=_COMPRESSION[compression], profile="", chunk_size=chunk_size_bytes,
+            use_chunks=True, emit_statistics=True, emit_summary_offsets=True,
+            emit_message_indexes=True, emit_chunk_indexes=True, repeat_channels=True,
+            repeat_schemas=True, calculate_chunk_crcs=True, calculate_data_section_crc=True,
+            calculate_summary_section_crc=True, calculate_attachment_crcs=True,
+            compression_threads=0)
+        self._writer = open_mcap(self.path, allow_overwrite=False, context=self._ctx,
+                                 writer_options=options)
+        self._fd = os.open(self.path, os.O_RDONLY)  # for fsync: the writer has no fileno
+        self.library = library
+        self._channels: dict[str, Channel] = {}
         self.listeners: list[MessageListener] = []
         for topic, schema_name in L.TOPIC_SCHEMAS.items():
-            schema_id = self._writer.register_schema(
-                name=schema_name, encoding="jsonschema",
-                data=json.dumps(L.SCHEMAS[schema_name]).encode())
-            self._channels[topic] = self._writer.register_channel(
-                topic=topic, message_encoding="json", schema_id=schema_id)
+            self.channel_for(topic, schema_name, "jsonschema",
+                             json.dumps(L.SCHEMAS[schema_name]).encode(), "json")
         self._closed = False
 
     @property
@@ -67,13 +77,10 @@ class SessionWriter:
     def message(self, topic: str, body: dict[str, Any] | bytes, log_time_ns: int,
                 publish_time_ns: int | None = None) -> bytes:
         """Write one message (a JSON-able dict or JSON bytes); returns the bytes written.
-        Listeners are called afterwards; one that raises is removed (the file comes first)."""
-        seq = self._seq.get(topic, 0)
-        self._seq[topic] = seq + 1
+        Listeners are called afterwards; one that raises is removed (the file comes first).
+        ``publish_time_ns`` is accepted for copies; the writer records the log time."""
         data = body if isinstance(body, bytes) else json.dumps(body).encode()
-        self._writer.add_message(self._channels[topic], log_time_ns, data,
-                                 log_time_ns if publish_time_ns is None else publish_time_ns,
-                                 seq)
+        self._channels[topic].log(data, log_time=log_time_ns)
         for listener in list(self.listeners):
             try:
                 listener(topic, log_time_ns, data)
@@ -86,10 +93,10 @@ class SessionWriter:
         """Register a topic that is not in the layout (copying a foreign file)."""
         if topic in self._channels:
             return
-        schema_id = self._writer.register_schema(schema_name, schema_encoding, schema_data) \
-            if schema_name else 0
-        self._channels[topic] = self._writer.register_channel(topic, message_encoding,
-                                                              schema_id)
+        schema = Schema(name=schema_name, encoding=schema_encoding, data=schema_data) \
+            if schema_name else None
+        self._channels[topic] = Channel(topic, schema=schema, message_encoding=message_encoding,
+                                        context=self._ctx)
 
     def attach(self, name: str, media_type: str, data: bytes, log_time_ns: int,
                create_time_ns: int | None = None, sha256: str | None = None,
@@ -99,8 +106,9 @@ class SessionWriter:
         ``/capture`` event) unless ``record_digest`` is False (a copy whose digest record is
         copied too). ``sha256``: a hash already computed by the caller. Returns the SHA-256 when
         it was given or computed, else "" (captures: the caller hashes them in parallel)."""
-        self._writer.add_attachment(log_time_ns if create_time_ns is None else create_time_ns,
-                                    log_time_ns, name, media_type, data)
+        self._writer.attach(log_time=log_time_ns, create_time=log_time_ns
+                            if create_time_ns is None else create_time_ns, name=name,
+                            media_type=media_type, data=data)
         if record_digest and L.parse_capture_attachment_name(name) is None:
             sha256 = sha256 or hashlib.sha256(data).hexdigest()
             self.add_metadata(L.digest_metadata_name(name),
@@ -110,18 +118,18 @@ class SessionWriter:
     def add_metadata(self, name: str, values: dict[str, Any]) -> None:
         """A metadata record (values as strings) with its own ``digest_sha256``."""
         body = {k: str(v) for k, v in values.items() if k != L.DIGEST_KEY}
-        self._writer.add_metadata(name, L.with_digest(body))
+        self._writer.write_metadata(name, L.with_digest(body))
 
     def copy_metadata(self, name: str, values: dict[str, str]) -> None:
         """A metadata record exactly as read elsewhere: its digest is kept, never renewed
         (a damaged record stays recognisably damaged)."""
-        self._writer.add_metadata(name, dict(values))
+        self._writer.write_metadata(name, dict(values))
 
     def checkpoint(self) -> None:
         """Close the open chunk and make everything written so far durable (flush + fsync)."""
         self._writer.flush()
         if self._fsync:
-            os.fsync(self._file.fileno())
+            os.fsync(self._fd)
 
     def close(self) -> None:
         """Write the summary and footer and close the file; safe to call twice."""
@@ -129,12 +137,13 @@ class SessionWriter:
             return
         self._closed = True
         try:
-            self._writer.finish()
-            self._file.flush()
+            self._writer.close()
             if self._fsync:
-                os.fsync(self._file.fileno())
+                os.fsync(self._fd)
         finally:
-            self._file.close()
+            for channel in self._channels.values():
+                channel.close()
+            os.close(self._fd)
 
     def __enter__(self) -> SessionWriter:
         return self
