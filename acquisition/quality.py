@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from acquisition.config import ConfigError, QualitySection, SessionConfig
+from acquisition.live_sfm import SfmSnapshot, sfm_snapshot
 from acquisition.orchestrator import ProgressSink, QualityAction
 from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
 from acquisition.recorder import SessionRecorder
@@ -52,6 +53,7 @@ class Verdict:
     register_s: float = 0.0
     lag_s: float = 0.0
     queue_length: int = 0
+    sfm: SfmSnapshot | None = None  # the model after this capture (file + live view)
 
     @property
     def key(self) -> tuple[int, int]:
@@ -191,6 +193,10 @@ class QualityChecker:
             self.verdicts.append(item)
             if self.recorder is not None:
                 self.recorder.record_quality(item.status())
+                if item.sfm is not None:
+                    self.recorder.record_sfm(item.sfm.points_m, item.sfm.poses,
+                                             Pose.identity() if item.sfm.aligned_to_base
+                                             else None)
             if self.progress is not None:
                 self.progress.note(item.note())
 
@@ -217,6 +223,7 @@ class QualityChecker:
                     err = running_trajectory_error(self.sfm.result().trajectory(), arm_poses)
                     if err is not None:
                         v.trajectory_error_mm, v.trajectory_error_deg = err
+                    v.sfm = sfm_snapshot(self.sfm.result(), arm_poses)
                 analysis.features = None  # free memory; the model holds what it needs
                 v.lag_s = time.monotonic() - t_submit
                 self._done.put(v)
