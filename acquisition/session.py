@@ -74,7 +74,11 @@ def resumed_path(previous: Path, out_dir: Path | None) -> Path:
 
 
 def check_resumable(config: SessionConfig, contents: sf.SessionContents) -> None:
-    """Raise ResumeError unless ``contents`` was recorded from a compatible config."""
+    """Raise ResumeError unless ``contents`` was recorded from a compatible config and none
+    of its records fails its digest."""
+    if contents.problems:
+        raise ResumeError(f"cannot resume {contents.path}: {contents.problems[0]}; check it "
+                          f"with `rlff-capture info {contents.path}`")
     meta = contents.session
     checks = {
         "session.name": (meta.get("session_name"), config.session.name),

@@ -252,3 +252,15 @@ def test_resume_copy_keeps_calibration_digest(session, tmp_path):
     report = check_integrity(out)
     assert report.ok, report.problems
     assert report.file.attachments[S.CALIBRATION_ATTACHMENT].recorded_sha256 is not None
+
+
+def test_resume_refuses_a_file_whose_session_metadata_fails_its_digest(session, tmp_path,
+                                                                      make_sim_config):
+    from acquisition.session import ResumeError, check_resumable
+
+    path, _ = session
+    blob = path.read_bytes()
+    bad = _flip(path, blob.find(b"n_poses") + 7 + 4, tmp_path / "bad.mcap")
+    contents = S.read_session(bad)
+    with pytest.raises(ResumeError, match="digest"):
+        check_resumable(make_sim_config(), contents)
