@@ -37,6 +37,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mcap.reader import NonSeekingReader  # noqa: E402
+from mcap.writer import Writer  # noqa: E402
 
 from acquisition.config import parse_config  # noqa: E402
 from acquisition.recorder import SessionRecorder  # noqa: E402
@@ -114,13 +115,17 @@ def _full_size_lfr() -> bytes:
 
 
 def bench_recording(lfr: bytes, repeats: int, tmp: Path) -> dict[str, float]:
-    """Median MB/s of the recorder and of a plain write + fsync of the same bytes,
-    interleaved capture by capture (so disk and cache state affect both alike), and the
-    recorder's peak extra memory (tracemalloc)."""
+    """Median MB/s of the recorder, of the ``mcap`` library's ``add_attachment`` (+ flush +
+    fsync) and of a plain write + fsync of the same bytes, interleaved capture by capture (so
+    disk and cache state affect all alike), and the recorder's peak extra memory
+    (tracemalloc: Python allocations only; the SDK's writer buffers in Rust)."""
     clock, pose = ManualClock(), Pose.identity()
     rec = SessionRecorder(tmp / "rec.mcap", clock)
     plain = (tmp / "plain.bin").open("xb")
-    times: dict[str, list[float]] = {"ours": [], "plain": []}
+    lib_file = (tmp / "lib.mcap").open("xb")
+    lib = Writer(lib_file, enable_data_crcs=True)
+    lib.start()
+    times: dict[str, list[float]] = {"ours": [], "plain": [], "lib": []}
 
     def ours(k: int) -> None:
         state = ArmState(pose, 0.0, clock.monotonic_ns(), clock.wall_ns(), False)
@@ -136,15 +141,23 @@ def bench_recording(lfr: bytes, repeats: int, tmp: Path) -> dict[str, float]:
         plain.flush()
         os.fsync(plain.fileno())
         times["plain"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        lib.add_attachment(k, k, f"a{k}", S.LFR_MEDIA_TYPE, lfr)
+        lib.flush()
+        os.fsync(lib_file.fileno())
+        times["lib"].append(time.perf_counter() - t0)
     tracemalloc.start()
     ours(repeats)
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
     rec.close()
     plain.close()
+    lib.finish()
+    lib_file.close()
     mb = len(lfr) / 1e6
     return {"ours_mb_s": mb / statistics.median(times["ours"]),
-            "plain_mb_s": mb / statistics.median(times["plain"]), "ours_peak": peak}
+            "plain_mb_s": mb / statistics.median(times["plain"]),
+            "lib_mb_s": mb / statistics.median(times["lib"]), "ours_peak": peak}
 
 
 def write_long_session(path: Path, n: int, lfr_bytes: int, samples: int) -> None:
@@ -230,12 +243,15 @@ def main() -> int:
         rec = bench_recording(lfr, args.lfr_repeats, tmp)
         figures.update(lfr_size_mb=mb, record_mb_s=rec["ours_mb_s"],
                        plain_write_fsync_mb_s=rec["plain_mb_s"],
+                       mcap_library_mb_s=rec["lib_mb_s"],
                        record_peak_mb=rec["ours_peak"] / 1e6)
         print(f"lfr_size {mb:.1f} MB")
         print(f"record_throughput {rec['ours_mb_s']:.0f} MB/s median, incl. SHA-256, CRCs, "
               f"fsync (target >= 300: {'met' if rec['ours_mb_s'] >= 300 else 'MISSED'})")
         print(f"plain_write_fsync {rec['plain_mb_s']:.0f} MB/s  (ratio recorder/plain "
               f"{rec['ours_mb_s'] / rec['plain_mb_s']:.2f}x)")
+        print(f"mcap_library_add_attachment {rec['lib_mb_s']:.0f} MB/s  (ratio recorder/library "
+              f"{rec['ours_mb_s'] / rec['lib_mb_s']:.2f}x)")
         print(f"record_peak_extra_memory {rec['ours_peak'] / 1e6:.1f} MB = "
               f"{rec['ours_peak'] / len(lfr):.2f}x one LFR")
         seek = bench_seek(tmp, args.seek_captures, args.seek_lfr_mb * 1_000_000, 250)
