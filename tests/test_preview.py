@@ -34,3 +34,13 @@ def test_real_thumbnail_is_preferred_and_garbage_gives_none():
     lfr = write_lfr(b"\0" * 400, {"image": {"width": 20, "height": 16}}, thumbnails=[thumb])
     assert preview_of(lfr) == ("jpeg", thumb)
     assert preview_of(b"not an lfr at all") is None
+
+
+def test_raw_preview_is_in_colour_when_the_mosaic_is_known():
+    world = SimWorld(SceneSettings.model_validate({"lenslet": {"width_px": 256,
+                                                               "height_px": 192}}))
+    _, data = preview_of(world.capture_lfr(Pose.from_rotvec(0.4, 0.0, 0.6, np.pi, 0, 0)))
+    img = _decode(data)
+    assert img.ndim == 3 and img.shape[2] == 3
+    # not three copies of one grey channel
+    assert np.abs(img[..., 0].astype(float) - img[..., 2]).mean() > 1
