@@ -264,3 +264,20 @@ def test_resume_refuses_a_file_whose_session_metadata_fails_its_digest(session, 
     contents = S.read_session(bad)
     with pytest.raises(ResumeError, match="digest"):
         check_resumable(make_sim_config(), contents)
+
+
+@pytest.mark.parametrize("name", [S.CALIBRATION_ATTACHMENT, S.capture_attachment_name(0, 1)])
+def test_reading_a_damaged_attachment_raises_instead_of_returning_it(session, tmp_path, name):
+    path, _ = session
+    bad = _flip(path, _offset_in_attachment(path, name), tmp_path / "bad.mcap")
+    s = S.read_session(bad)  # messages and metadata are intact
+    with pytest.raises(S.SessionFileError, match="fails its CRC"):
+        s.attachment(name)
+    assert S.read_session(path).attachment(name)  # the intact file reads
+
+
+def test_decode_refuses_a_session_whose_calibration_is_damaged(session, tmp_path):
+    path, _ = session
+    bad = _flip(path, _offset_in_attachment(path, S.CALIBRATION_ATTACHMENT),
+                tmp_path / "bad.mcap")
+    assert main(["decode", str(bad), "--out", str(tmp_path / "lf")]) == 4

@@ -14,11 +14,10 @@ from pathlib import Path
 from typing import Any, BinaryIO
 
 from mcap.reader import SeekingReader
-from mcap.records import Attachment
-from mcap.stream_reader import StreamReader
 
 import rlff.session.layout as L
 from rlff.geometry import Pose
+from rlff.session.records import Truncated, read_attachment
 
 
 class SessionFileError(ValueError):
@@ -146,15 +145,25 @@ class SessionContents:
                 yield name, self.attachment(name)
 
     def attachment(self, name: str) -> bytes:
-        """One attachment's bytes, read by seeking to it (not by scanning the file)."""
+        """One attachment's bytes, read by seeking to it (not by scanning the file), after
+        checking its CRC and the SHA-256 recorded when it was written (``/capture`` event or
+        ``rlff.digest:`` metadata). Raises SessionFileError naming the damage."""
         if name not in self.attachment_offsets:
             raise SessionFileError(f"{self.path}: no attachment named {name!r}")
-        with self.path.open("rb") as f:
-            f.seek(self.attachment_offsets[name])
-            record = next(StreamReader(f, skip_magic=True).records)
-        if not isinstance(record, Attachment) or record.name != name:
+        try:
+            with self.path.open("rb") as f:
+                rec = read_attachment(f, self.attachment_offsets[name])
+        except (Truncated, ValueError) as e:
+            raise SessionFileError(f"{self.path}: attachment {name!r}: {e}") from e
+        if rec.attachment is None or rec.attachment.name != name:
             raise SessionFileError(f"{self.path}: attachment index for {name!r} is wrong")
-        return bytes(record.data)
+        recorded = self.recorded_sha256().get(name)
+        if rec.crc_ok is False or (recorded and recorded != rec.sha256):
+            what = "fails its CRC" if rec.crc_ok is False else \
+                "does not match the SHA-256 recorded when it was written"
+            raise SessionFileError(f"{self.path}: attachment {name!r} {what} (damaged); "
+                                   f"`rlff-capture recover {self.path}` drops it")
+        return bytes(rec.attachment.data)
 
 
 def is_complete(path: str | Path) -> bool:

@@ -175,3 +175,22 @@ def summary_crc_ok(f: BinaryIO, footer_offset: int, footer: Footer) -> bool | No
     f.seek(start)
     data = f.read(footer_offset + 1 + 8 + 8 + 8 - start)  # summary + footer up to its crc
     return zlib.crc32(data) == footer.summary_crc
+
+
+def read_attachment(f: BinaryIO, offset: int) -> RawRecord:
+    """The attachment record at ``offset`` (from the summary's index), its CRC checked
+    (``crc_ok``, ``problem``) and its payload hashed (``sha256``). Raises Truncated, or
+    ValueError when there is no attachment record at ``offset``."""
+    f.seek(offset)
+    head = f.read(9)
+    if len(head) < 9:
+        raise Truncated(f"file ends before the attachment at byte {offset}")
+    opcode, length = struct.unpack("<BQ", head)
+    if opcode != Opcode.ATTACHMENT or length > MAX_RECORD_BYTES:
+        raise ValueError(f"no attachment record at byte {offset} (index or file damaged)")
+    body = f.read(length)
+    if len(body) < length:
+        raise Truncated(f"file ends inside the attachment at byte {offset}")
+    rec = RawRecord(offset, opcode, length, body)
+    _check_attachment(rec)
+    return rec
