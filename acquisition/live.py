@@ -20,6 +20,7 @@ hold back: a stalled or absent client never slows the capture.
 from __future__ import annotations
 
 import base64
+import contextlib
 import json
 import math
 import queue
@@ -148,7 +149,8 @@ class LiveView:
     def close(self) -> None:
         """Publish what is queued, stop the thread and the server. Safe to call twice."""
         if self._thread is not None:
-            self._queue.put(None)
+            with contextlib.suppress(queue.Full):  # a wedged publisher must not hang the end
+                self._queue.put(None, timeout=5)
             self._thread.join(timeout=10)
             self._thread = None
         if self._server is not None:
