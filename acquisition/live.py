@@ -24,11 +24,12 @@ import contextlib
 import json
 import math
 import queue
+import struct
 import threading
+import time
 from collections.abc import Sequence
 from typing import Any
 
-import cv2
 import foxglove
 import numpy as np
 from foxglove import Channel, Context, Schema
@@ -80,6 +81,24 @@ def _ts(wall_ns: int) -> Timestamp:
     return Timestamp(sec=wall_ns // 1_000_000_000, nsec=wall_ns % 1_000_000_000)
 
 
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a PNG or JPEG header without decoding the picture; None when
+    neither header is found."""
+    if data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) >= 24:
+        w, h = struct.unpack(">II", data[16:24])
+        return int(w), int(h)
+    i = 2 if data[:2] == b"\xff\xd8" else len(data)
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            return None
+        marker, length = data[i + 1], struct.unpack(">H", data[i + 2:i + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):  # start of frame
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return int(w), int(h)
+        i += 2 + length
+    return None
+
+
 def frustum_points(pose: Pose, hfov_rad: float, aspect: float, depth_m: float) -> list[Point3]:
     """Line-list points of a camera frustum (OpenCV axes: +z forward) in the parent frame."""
     hw = depth_m * math.tan(hfov_rad / 2)
@@ -110,6 +129,7 @@ class LiveView:
         self._captured: set[int] = set()
         self._target = 0
         self._aspect = 4 / 3
+        self._frusta_cache: tuple[float, list[list[Point3]]] | None = None
         self._server: Any = None
         self._thread: threading.Thread | None = None
         self._channels: dict[str, Channel] = {}
@@ -146,16 +166,28 @@ class LiveView:
     def url(self) -> str:
         return f"ws://{self.host}:{self.port}"
 
-    def close(self) -> None:
-        """Publish what is queued, stop the thread and the server. Safe to call twice."""
-        if self._thread is not None:
-            with contextlib.suppress(queue.Full):  # a wedged publisher must not hang the end
-                self._queue.put(None, timeout=5)
-            self._thread.join(timeout=10)
-            self._thread = None
-        if self._server is not None:
-            self._server.stop()
-            self._server = None
+    def close(self, timeout_s: float = 3.0) -> bool:
+        """Publish what is queued, stop the thread and the server; blocks at most about
+        ``timeout_s`` (a client that stopped reading can hold the server's shutdown: it is
+        then left to the process's exit). Returns True when everything stopped in time.
+        Safe to call twice."""
+        thread, server = self._thread, self._server
+        self._thread = self._server = None
+        if thread is None and server is None:
+            return True
+
+        def stop() -> None:
+            if thread is not None:
+                with contextlib.suppress(queue.Full):
+                    self._queue.put(None, timeout=timeout_s)
+                thread.join(timeout=timeout_s)
+            if server is not None:
+                server.stop()
+
+        stopper = threading.Thread(target=stop, name="live-view-stop", daemon=True)
+        stopper.start()
+        stopper.join(timeout=timeout_s)
+        return not stopper.is_alive()
 
     def __enter__(self) -> LiveView:
         return self.start()
@@ -191,10 +223,12 @@ class LiveView:
                 self._publish(topic, t_ns, data)
             except Exception:  # noqa: BLE001 - one bad message must not end the live view
                 self.dropped += 1
+            time.sleep(0)  # hand the GIL back at once: the capture thread goes first
 
     def _publish(self, topic: str, t_ns: int, data: bytes) -> None:
         if topic == TOPIC_PLAN:
-            self._plan.log(self._scene(t_ns))
+            if self._plan.has_sinks():
+                self._plan.log(self._scene(t_ns))
             return
         channel = self._channels.get(topic)
         if channel is not None:
@@ -206,36 +240,47 @@ class LiveView:
                 self._captured.add(int(body["pose_index"]))
                 self._target = next((n for n in range(len(self.poses))
                                      if n not in self._captured), len(self.poses))
-            self._plan.log(self._scene(t_ns), log_time=t_ns)
-        elif topic == S.TOPIC_PREVIEW:
+            if self._plan.has_sinks():  # built only while someone watches
+                self._plan.log(self._scene(t_ns), log_time=t_ns)
+        elif topic == S.TOPIC_PREVIEW and self._calibration.has_sinks():
             self._calibration.log(self._camera_calibration(json.loads(data), t_ns),
                                   log_time=t_ns)
-        elif topic in (S.TOPIC_EVENT, S.TOPIC_DECISION, S.TOPIC_QUALITY):
+        elif topic in (S.TOPIC_EVENT, S.TOPIC_DECISION, S.TOPIC_QUALITY) and \
+                self._log.has_sinks():
             self._log.log(self._log_message(topic, json.loads(data), t_ns), log_time=t_ns)
 
+    def _frusta(self) -> list[list[Point3]]:
+        """Frustum line points per planned pose, computed once per preview aspect ratio."""
+        if self._frusta_cache is None or self._frusta_cache[0] != self._aspect:
+            self._frusta_cache = (self._aspect, [
+                frustum_points(p, self.hfov_rad, self._aspect, self.frustum_depth_m)
+                for p in self.poses])
+        return self._frusta_cache[1]
+
     def _scene(self, t_ns: int) -> SceneUpdate:
-        ts = _ts(t_ns)
+        """Three line lists (to capture grey, captured green, the target yellow) and the path:
+        a few primitives whatever the number of poses."""
+        frusta = self._frusta()
+        groups: dict[str, list[Point3]] = {"todo": [], "done": [], "target": []}
+        for n, pts in enumerate(frusta):
+            key = "target" if n == self._target else "done" if n in self._captured else "todo"
+            groups[key].extend(pts)
+        path = [Point3(x=float(p.translation_m[0]), y=float(p.translation_m[1]),
+                       z=float(p.translation_m[2])) for p in self.poses]
         lines = [LinePrimitive(type=LinePrimitiveLineType.LineStrip, thickness=2.0,
-                               scale_invariant=True, color=_PATH,
-                               points=[Point3(x=float(p.translation_m[0]),
-                                              y=float(p.translation_m[1]),
-                                              z=float(p.translation_m[2]))
-                                       for p in self.poses])]
-        for n, pose in enumerate(self.poses):
-            colour = _TARGET if n == self._target else \
-                _GREEN if n in self._captured else _GREY
-            lines.append(LinePrimitive(
-                type=LinePrimitiveLineType.LineList, color=colour, scale_invariant=True,
-                thickness=4.0 if n == self._target else 1.5,
-                points=frustum_points(pose, self.hfov_rad, self._aspect,
-                                      self.frustum_depth_m)))
-        return SceneUpdate(entities=[SceneEntity(timestamp=ts, frame_id=S.BASE_FRAME,
+                               scale_invariant=True, color=_PATH, points=path)]
+        for key, colour, width in (("todo", _GREY, 1.5), ("done", _GREEN, 1.5),
+                                   ("target", _TARGET, 4.0)):
+            if groups[key]:
+                lines.append(LinePrimitive(type=LinePrimitiveLineType.LineList, color=colour,
+                                           scale_invariant=True, thickness=width,
+                                           points=groups[key]))
+        return SceneUpdate(entities=[SceneEntity(timestamp=_ts(t_ns), frame_id=S.BASE_FRAME,
                                                  id="plan", lines=lines)])
 
     def _camera_calibration(self, preview: dict[str, Any], t_ns: int) -> CameraCalibration:
-        img = cv2.imdecode(np.frombuffer(base64.b64decode(preview["data"]), np.uint8),
-                           cv2.IMREAD_UNCHANGED)
-        h, w = (img.shape[0], img.shape[1]) if img is not None else (224, 320)
+        size = image_size(base64.b64decode(preview["data"]))
+        w, h = size if size is not None else (320, 224)
         self._aspect = w / h
         f_px = (w / 2) / math.tan(self.hfov_rad / 2)
         cx, cy = (w - 1) / 2, (h - 1) / 2

@@ -139,6 +139,7 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
         quality_tar = rt.quality.calibration(calibration) if rt.quality else None
         path = resumed_path(resume, out_dir) if resume else session_path(config, out_dir, clock)
         recorder = SessionRecorder(path, clock)
+        live = None
         try:
             if previous is not None:
                 recorder.copy_records_from(previous.path)
@@ -165,10 +166,10 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                 if quality is not None:
                     with contextlib.suppress(Exception):  # closing twice after a failure is ok
                         quality.close()
-                if live is not None:
-                    live.close()
         finally:
-            recorder.close()
+            recorder.close()  # the file first: nothing the live view does can hold it open
+            if live is not None and not live.close() and rt.progress is not None:
+                rt.progress.note("live view: a client did not let go; it is dropped at exit")
     return SessionOutcome(path, result, previous.path if previous else None)
 
 

@@ -25,16 +25,17 @@ import argparse
 import json
 import os
 import statistics
+import subprocess
 import sys
 import tempfile
-import threading
 import time
 import tracemalloc
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 from mcap.reader import NonSeekingReader  # noqa: E402
 from mcap.writer import Writer  # noqa: E402
@@ -47,7 +48,7 @@ from drivers.clock import ManualClock  # noqa: E402
 from rlff import session as S  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
 from rlff.lytro.container_write import write_lfr  # noqa: E402
-from tests.foxglove_client import FoxgloveClient, StalledClient, free_port  # noqa: E402
+from tests.foxglove_client import free_port  # noqa: E402
 
 ILLUM_W, ILLUM_H = 7728, 5368
 
@@ -55,12 +56,15 @@ ILLUM_W, ILLUM_H = 7728, 5368
 class TimingProgress:
     def __init__(self) -> None:
         self.stamps: list[float] = []
+        self.wall: list[float] = []
 
     def start(self, total: int, done: int) -> None:
         self.stamps.append(time.perf_counter())
+        self.wall.append(time.time())
 
     def update(self, done: int, status: str) -> None:
         self.stamps.append(time.perf_counter())
+        self.wall.append(time.time())
 
     def note(self, message: str) -> None:
         return None
@@ -69,7 +73,9 @@ class TimingProgress:
 def bench_overhead(n_captures: int, tmp: Path, live: str = "off"
                    ) -> tuple[list[float], int]:
     """Per-capture wall times and the number of poses in the file. ``live``: off, idle (server,
-    no client), reading (one subscribed client), stalled (one client that never reads)."""
+    no client), reading (one subscribed client), stalled (one client that never reads). With a
+    client (its own process, started with the session), only captures after it has subscribed
+    are timed."""
     lfr_dir = tmp / f"lfr_{live}"
     lfr_dir.mkdir(parents=True)
     rng = np.random.default_rng(0)
@@ -92,20 +98,23 @@ def bench_overhead(n_captures: int, tmp: Path, live: str = "off"
     for k in range(len(files), n_captures):
         (lfr_dir / f"IMG_{k:04d}.LFR").write_bytes(files[k % len(files)].read_bytes())
     progress = TimingProgress()
-    clients: list = []
-
-    def connect() -> None:
-        url = f"ws://127.0.0.1:{port}"
-        clients.append(FoxgloveClient(url) if live == "reading" else StalledClient(url))
-
-    if live in ("reading", "stalled"):
-        threading.Thread(target=connect, daemon=True).start()
+    client = None
+    if live in ("reading", "stalled"):  # a client in its own process, as Foxglove would be
+        client = subprocess.Popen(
+            [sys.executable, str(ROOT / "tests" / "foxglove_client.py"),
+             f"ws://127.0.0.1:{port}", *(["--stalled"] if live == "stalled" else [])],
+            cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
+            text=True)
     outcome = run_session(config, runtime=SessionRuntime(
         out_dir=tmp / "out", clock=ManualClock(), progress=progress, live=live != "off"))
-    for c in clients:
-        c.close()
+    stamps = progress.stamps
+    if client is not None:
+        client.kill()
+        out = client.communicate()[0].split()
+        since = float(out[1]) if len(out) > 1 else float("inf")  # captures once subscribed
+        stamps = [t for t, w in zip(progress.stamps, progress.wall, strict=True) if w >= since]
     n_pose = S.read_session(outcome.path).topics[S.TOPIC_POSE].messages
-    return np.diff(progress.stamps).tolist(), n_pose
+    return np.diff(stamps).tolist(), n_pose
 
 
 def _full_size_lfr() -> bytes:
@@ -214,7 +223,7 @@ def bench_seek(tmp: Path, n: int, lfr_bytes: int, samples: int) -> dict[str, flo
 
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--captures", type=int, default=40)
+    ap.add_argument("--captures", type=int, default=200)
     ap.add_argument("--lfr-repeats", type=int, default=10)
     ap.add_argument("--seek-captures", type=int, default=100)
     ap.add_argument("--seek-lfr-mb", type=int, default=5, help="LFR size in the 100-capture "

@@ -94,7 +94,7 @@ class StalledClient:
     """Subscribes to everything, then never reads again (its socket buffers fill up)."""
 
     def __init__(self, url: str, timeout_s: float = 30.0) -> None:
-        self.ws = connect_retrying(url, timeout_s, max_queue=1)
+        self.ws = connect_retrying(url, timeout_s, max_queue=1, ping_interval=None)
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             msg = json.loads(self.ws.recv(timeout=timeout_s))
@@ -106,3 +106,15 @@ class StalledClient:
 
     def close(self) -> None:
         self.ws.close()
+
+
+if __name__ == "__main__":  # a client in its own process (benchmarks): URL [--stalled]
+    import sys
+
+    client = StalledClient(sys.argv[1], 60) if "--stalled" in sys.argv else \
+        FoxgloveClient(sys.argv[1], 60)
+    if isinstance(client, FoxgloveClient):
+        client.wait_for({"/arm/pose"}, 60)  # subscribed and receiving
+    print(f"subscribed {time.time()}", flush=True)
+    while True:
+        time.sleep(1)

@@ -184,3 +184,35 @@ def test_view_serves_a_recorded_session_with_pause_and_seek(make_sim_config, tmp
     finally:
         client.close()
         player.stop()
+
+
+def test_closing_with_a_stalled_client_is_bounded():
+    port = free_port()
+    view = LiveView("127.0.0.1", port, [Pose.identity()], client_backlog=4).start()
+    client = StalledClient(f"ws://127.0.0.1:{port}")
+    try:
+        big = json.dumps({"timestamp": {"sec": 0, "nsec": 0}, "frame_id": "camera",
+                          "format": "jpeg", "data": "A" * 300_000}).encode()
+        t0 = time.perf_counter()
+        for k in range(300):  # far more than the client's socket buffers hold
+            view.listener(S.TOPIC_PREVIEW, k, big)
+            time.sleep(0.002)
+        assert time.perf_counter() - t0 < 10  # handing over never waited for the client
+        t0 = time.perf_counter()
+        view.close(timeout_s=2.0)
+        assert time.perf_counter() - t0 < 4.0  # the end of a session is never held
+    finally:
+        client.close()
+
+
+def test_image_size_reads_jpeg_and_png_headers():
+    import cv2
+    import numpy as np
+
+    from acquisition.live import image_size
+
+    img = np.zeros((37, 53, 3), np.uint8)
+    for ext in (".jpg", ".png"):
+        ok, buf = cv2.imencode(ext, img)
+        assert ok and image_size(buf.tobytes()) == (53, 37)
+    assert image_size(b"not an image") is None
