@@ -41,7 +41,9 @@ class CaptureSection(StrictModel):
     retries: int = Field(2, ge=0, le=10, description="extra attempts after a failed capture")
     retry_delay_s: float = Field(0.5, ge=0)
     reconnect_camera: bool = True
-    on_protective_stop: Literal["abort", "wait_and_recover"] = "abort"
+    ask_operator_on_protective_stop: bool = Field(
+        False, description="after a protective stop ask the operator at the terminal; on "
+        "'yes' recover and go on (no terminal, or any other answer: abort)")
     record_pose_stream: bool = True
     preview: bool = True
 
@@ -50,11 +52,16 @@ class QualitySection(StrictModel):
     """On-line quality check (RLFF + SfM after each capture)."""
 
     enabled: bool = False
-    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo"] = "rlff-mono"
+    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo",
+                    "rlff-hybrid"] = Field(
+        "rlff-hybrid", description="SfM features: rlff-hybrid = SIFT where the view is "
+        "Lambertian, RLFF to find where it is refracted (best in benchmarks/bench_sfm.py); "
+        "the paper's rlff-mono, rlff-stereo, sift-mono, sift-stereo")
     rlff_mode: Literal["fast", "paper"] = "fast"
     rlff_refracted: Literal["ends", "drop", "observed"] = Field(
-        "ends", description="refracted RLFFs in SfM: ends = both characteristic points "
-        "(the paper), drop, or observed = one point where the feature is seen")
+        "drop", description="refracted RLFFs in SfM: drop = left out (best in "
+        "benchmarks/bench_sfm.py), ends = both characteristic points (the paper), or "
+        "observed = one point where the feature is seen")
     min_features: int = Field(30, ge=0)
     max_saturated_fraction: float = Field(0.05, ge=0, le=1)
     recapture_on_fail: bool = True
@@ -73,6 +80,18 @@ class QualitySection(StrictModel):
     max_wait_s: float = Field(0.0, ge=0, description="how long the loop may wait after a "
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")
+    max_pose_residual_mm: float = Field(
+        5.0, gt=0, description="geometric verdict: a registered capture fails when its "
+        "motion to its registered neighbours (SfM, Sim3-fitted to the arm) differs from the "
+        "arm's by more than this")
+    max_pose_residual_deg: float = Field(
+        3.0, gt=0, description="same, for the angle between its SfM and arm orientations")
+    max_reprojection_px: float = Field(
+        2.0, gt=0, description="a capture fails when the mean reprojection error of its "
+        "observations exceeds this")
+    geometry_min_registered: int = Field(
+        5, ge=3, description="on-line, captures registered before a capture's pose residual "
+        "is judged (the end-of-session verdict judges every capture)")
     sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0)
     sfm_init_min_num_inliers: int = Field(30, ge=5)
     sfm_abs_pose_min_num_inliers: int = Field(15, ge=5)
@@ -155,6 +174,7 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
         base = source.parent if source else Path.cwd()
         f = Path(traj["file"])
         raw["trajectory"] = {**traj, "file": str(f if f.is_absolute() else base / f)}
+    _reject_renamed_keys(raw, where)
     sections = {
         "arm": (ARMS, ArmSettings),
         "camera": (CAMERAS, CameraSettings),
@@ -171,6 +191,21 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
         raise ConfigError(where + _describe(e)) from None
     _check_poses(config, where)
     return config
+
+
+RENAMED_KEYS = {
+    ("capture", "on_protective_stop"): "capture.ask_operator_on_protective_stop: true (was "
+    "wait_and_recover) or false (was abort)",
+    ("arm", "on_protective_stop"): "arm.auto_unlock_protective_stop: true (was "
+    "wait_and_recover) or false (was abort)",
+}
+
+
+def _reject_renamed_keys(raw: dict[str, Any], where: str) -> None:
+    for (section, key), instead in RENAMED_KEYS.items():
+        value = raw.get(section)
+        if isinstance(value, dict) and key in value:
+            raise ConfigError(f"{where}{section}.{key} was renamed; use {instead}")
 
 
 def _validate_backend(registry: Registry[Any], section: str, value: Any, where: str) -> Any:
@@ -228,4 +263,5 @@ def _describe(error: ValidationError, prefix: str = "") -> str:
     return f"{field} = {shown}: {msg}"
 
 
-_TRAJECTORY_TYPES = {"linear", "approach", "diagonal", "grid", "arc", "waypoints"}
+_TRAJECTORY_TYPES = {"linear", "approach", "diagonal", "grid", "arc", "waypoints",
+                     "calibration"}
