@@ -216,3 +216,30 @@ def test_image_size_reads_jpeg_and_png_headers():
         ok, buf = cv2.imencode(ext, img)
         assert ok and image_size(buf.tobytes()) == (53, 37)
     assert image_size(b"not an image") is None
+
+
+def test_a_taken_port_leaves_the_session_without_a_live_view(make_sim_config, tmp_path):
+    port = free_port()
+    first = LiveView("127.0.0.1", port, []).start()
+    notes: list[str] = []
+
+    class Notes:
+        def start(self, total, done):
+            return None
+
+        def update(self, done, status):
+            return None
+
+        def note(self, message):
+            notes.append(message)
+
+    try:
+        outcome = run_session(_config(make_sim_config, port, n_poses=2, latency_s=0.01),
+                              runtime=SessionRuntime(out_dir=tmp_path / "out",
+                                                     clock=ManualClock(), progress=Notes(),
+                                                     live=True))
+    finally:
+        first.close()
+    assert outcome.result.status == "complete"
+    assert any("cannot listen" in n and "without a live view" in n for n in notes), notes
+    assert S.read_session(outcome.path).captured_pose_indices() == {0, 1}
