@@ -3,6 +3,7 @@ that drops damage instead of re-signing it."""
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 
@@ -281,3 +282,39 @@ def test_decode_refuses_a_session_whose_calibration_is_damaged(session, tmp_path
     bad = _flip(path, _offset_in_attachment(path, S.CALIBRATION_ATTACHMENT),
                 tmp_path / "bad.mcap")
     assert main(["decode", str(bad), "--out", str(tmp_path / "lf")]) == 4
+
+
+def test_files_in_the_old_unchunked_layout_still_read_verify_recover_and_resume(tmp_path):
+    from mcap.writer import CompressionType, IndexType, Writer
+
+    old = tmp_path / "old.mcap"
+    lfr = _lfr(5)
+    with old.open("xb") as f:  # what the recorder wrote before: unchunked, no digests
+        w = Writer(f, use_chunking=False, compression=CompressionType.NONE,
+                   index_types=IndexType.ATTACHMENT | IndexType.METADATA)
+        w.start()
+        w.add_metadata(S.SESSION_METADATA, {"session_name": "t", "n_poses": "1"})
+        w.add_attachment(5, 5, S.CALIBRATION_ATTACHMENT, S.CALIBRATION_MEDIA_TYPE, CALIBRATION)
+        ids = {}
+        for topic in (S.TOPIC_POSE, S.TOPIC_CAPTURE):
+            sid = w.register_schema(S.TOPIC_SCHEMAS[topic], "jsonschema",
+                                    json.dumps(S.SCHEMAS[S.TOPIC_SCHEMAS[topic]]).encode())
+            ids[topic] = w.register_channel(topic, "json", sid)
+        w.add_message(ids[S.TOPIC_POSE], 9, json.dumps(
+            S.pose_in_frame(Pose.identity(), 9)).encode(), 9)
+        name = S.capture_attachment_name(0, 1)
+        w.add_attachment(10, 10, name, S.LFR_MEDIA_TYPE, lfr)
+        w.add_message(ids[S.TOPIC_CAPTURE], 10, json.dumps({
+            "pose_index": 0, "attempt": 1, "status": "ok", "attachment": name,
+            "sha256": hashlib.sha256(lfr).hexdigest(), "size_bytes": len(lfr)}).encode(), 10)
+        w.finish()
+    s = S.read_session(old)
+    assert s.captured_pose_indices() == {0} and s.attachment(name) == lfr
+    assert check_integrity(old).ok, check_integrity(old).problems
+    rec = S.recover(old)
+    assert S.read_session(rec.output).attachment(name) == lfr and not rec.dropped
+    with SessionRecorder(tmp_path / "resumed.mcap", ManualClock()) as r:
+        r.add_metadata(S.SESSION_METADATA, {"session_name": "t", "n_poses": "1"})
+        r.copy_records_from(old)
+    resumed = S.read_session(tmp_path / "resumed.mcap")
+    assert resumed.attachment(name) == lfr and resumed.topics[S.TOPIC_POSE].messages == 1
