@@ -34,6 +34,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from acquisition.config import ConfigError, QualitySection, SessionConfig
+from acquisition.live_sfm import SfmSnapshot, sfm_snapshot
 from acquisition.orchestrator import ProgressSink, QualityAction
 from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
 from acquisition.recorder import SessionRecorder
@@ -76,6 +77,7 @@ class Verdict:
     track_length: float = math.nan
     #: why it failed: "picture" (before SfM), "unregistered", "geometry"; "" when passed
     failure: str = ""
+    sfm: SfmSnapshot | None = None  # the model after this capture (file + live view)
 
     @property
     def key(self) -> tuple[int, int]:
@@ -226,6 +228,10 @@ class QualityChecker:
             self.verdicts.append(item)
             if self.recorder is not None:
                 self.recorder.record_quality(item.status())
+                if item.sfm is not None:
+                    self.recorder.record_sfm(item.sfm.points_m, item.sfm.poses,
+                                             Pose.identity() if item.sfm.aligned_to_base
+                                             else None)
             if self.progress is not None:
                 self.progress.note(item.note())
 
@@ -278,6 +284,7 @@ class QualityChecker:
                         sum(p is not None for p in traj), self.limits.online_min_registered)
                     v.failure = "" if v.passed else \
                         "geometry" if v.registered else "unregistered"
+                    v.sfm = sfm_snapshot(self.sfm.result(), arm_poses)
                 analysis.features = None  # free memory; the model holds what it needs
                 v.lag_s = time.monotonic() - t_submit
                 self._done.put(v)

@@ -19,10 +19,11 @@ from typing import Any
 
 from acquisition.config import SessionConfig
 from acquisition.hardware import build_hardware
+from acquisition.live import start_live
 from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
 from acquisition.recorder import SessionRecorder
 from drivers.clock import Clock, SystemClock
-from rlff import session_format as sf
+from rlff import session as sf
 
 
 class ResumeError(ValueError):
@@ -73,7 +74,11 @@ def resumed_path(previous: Path, out_dir: Path | None) -> Path:
 
 
 def check_resumable(config: SessionConfig, contents: sf.SessionContents) -> None:
-    """Raise ResumeError unless ``contents`` was recorded from a compatible config."""
+    """Raise ResumeError unless ``contents`` was recorded from a compatible config and none
+    of its records fails its digest."""
+    if contents.problems:
+        raise ResumeError(f"cannot resume {contents.path}: {contents.problems[0]}; check it "
+                          f"with `rlff-capture info {contents.path}`")
     meta = contents.session
     checks = {
         "session.name": (meta.get("session_name"), config.session.name),
@@ -101,6 +106,7 @@ class SessionRuntime:
     progress: ProgressSink | None = None
     quality: QualityPlan | None = None
     operator: Callable[[str], bool] | None = None
+    live: bool = False  # serve the session live when config.live.enabled (the CLI sets it)
 
 
 def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
@@ -133,6 +139,7 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
         quality_tar = rt.quality.calibration(calibration) if rt.quality else None
         path = resumed_path(resume, out_dir) if resume else session_path(config, out_dir, clock)
         recorder = SessionRecorder(path, clock)
+        live = None
         try:
             if previous is not None:
                 recorder.copy_records_from(previous.path)
@@ -146,6 +153,9 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                 recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
                                 calibration)
             recorder.checkpoint()
+            live = start_live(config.live, poses, recorder.listeners,
+                              rt.progress.note if rt.progress else None) \
+                if rt.live and config.live.enabled else None
             quality = rt.quality.start(quality_tar, recorder) \
                 if rt.quality and quality_tar is not None else None
             orchestrator = Orchestrator(arm, camera, sync, recorder, clock, config.capture,
@@ -157,7 +167,9 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                     with contextlib.suppress(Exception):  # closing twice after a failure is ok
                         quality.close()
         finally:
-            recorder.close()
+            recorder.close()  # the file first: nothing the live view does can hold it open
+            if live is not None and not live.close() and rt.progress is not None:
+                rt.progress.note("live view: a client did not let go; it is dropped at exit")
     return SessionOutcome(path, result, previous.path if previous else None)
 
 
