@@ -4,6 +4,10 @@ Backend sections (``arm``, ``camera``, ``sync``) are validated by the settings c
 backend registered for its ``type``, so each backend owns its fields. Any problem raises
 :class:`ConfigError` with one message naming the field and the offending value, before anything
 moves or any file is created.
+
+The YAML is read with :mod:`acquisition.strict_yaml` (no aliases, no duplicate keys, bounded
+depth and size); every number must be finite and within its field's physical range (see
+:class:`drivers.settings.StrictModel`).
 """
 
 from __future__ import annotations
@@ -13,13 +17,16 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
+import numpy as np
 import yaml
-from pydantic import BaseModel, Field, SerializeAsAny, ValidationError
+from pydantic import BaseModel, Field, SerializeAsAny, ValidationError, field_validator
 
 import acquisition.backends  # noqa: F401  (registers every backend)
+from acquisition.strict_yaml import StrictYamlError
+from acquisition.strict_yaml import loads as strict_yaml_loads
 from acquisition.trajectory import TrajectorySpec
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES, Registry
-from drivers.settings import ArmSettings, CameraSettings, StrictModel, SyncSettings
+from drivers.settings import MAX_POSES, ArmSettings, CameraSettings, StrictModel, SyncSettings
 from rlff.geometry import Pose
 from sim.world.scene import SceneSettings
 
@@ -29,17 +36,28 @@ class ConfigError(ValueError):
 
 
 class SessionSection(StrictModel):
-    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    name: str = Field(min_length=1, max_length=100, pattern=r"^[A-Za-z0-9_.-]+$")
     output_dir: Path = Path("sessions")
-    operator: str = ""
-    notes: str = ""
+    operator: str = Field("", max_length=200)
+    notes: str = Field("", max_length=20_000)
+
+    @field_validator("output_dir")
+    @classmethod
+    def _folder(cls, value: Path) -> Path:
+        """An existing path that is not a folder can never hold a session: refuse it now,
+        before any hardware connects (nothing is created here)."""
+        if "\0" in str(value):
+            raise ValueError("a path cannot contain a NUL character")
+        if value.exists() and not value.is_dir():
+            raise ValueError(f"{value} exists and is not a folder")
+        return value
 
 
 class CaptureSection(StrictModel):
     """What the orchestrator does around each capture."""
 
     retries: int = Field(2, ge=0, le=10, description="extra attempts after a failed capture")
-    retry_delay_s: float = Field(0.5, ge=0)
+    retry_delay_s: float = Field(0.5, ge=0, le=600)
     reconnect_camera: bool = True
     on_protective_stop: Literal["abort", "wait_and_recover"] = "abort"
     record_pose_stream: bool = True
@@ -55,27 +73,27 @@ class QualitySection(StrictModel):
     rlff_refracted: Literal["ends", "drop", "observed"] = Field(
         "ends", description="refracted RLFFs in SfM: ends = both characteristic points "
         "(the paper), drop, or observed = one point where the feature is seen")
-    min_features: int = Field(30, ge=0)
+    min_features: int = Field(30, ge=0, le=1_000_000)
     max_saturated_fraction: float = Field(0.05, ge=0, le=1)
     recapture_on_fail: bool = True
-    recapture_exposure_scale: float = Field(0.5, gt=0)
+    recapture_exposure_scale: float = Field(0.5, gt=0, le=100)
     densify_on_unregistered: bool = True
-    stop_when_registered: int | None = Field(None, ge=2)
-    max_extra_captures: int = Field(10, ge=0)
-    num_threads: int = Field(2, ge=1)
+    stop_when_registered: int | None = Field(None, ge=2, le=MAX_POSES)
+    max_extra_captures: int = Field(10, ge=0, le=MAX_POSES)
+    num_threads: int = Field(2, ge=1, le=256)
     workers: int = Field(1, ge=1, le=8)
-    max_recaptures_per_pose: int = Field(1, ge=0, description="re-captures of one pose")
-    min_sharpness: float = Field(0.0, ge=0, description="variance of the Laplacian of the "
+    max_recaptures_per_pose: int = Field(1, ge=0, le=10, description="re-captures of one pose")
+    min_sharpness: float = Field(0.0, ge=0, le=1e6, description="variance of the Laplacian of the "
                                  "central view ([0, 1] grey); below: blurred; 0 = off")
     stop_max_error_mm: float | None = Field(
-        None, gt=0, description="accuracy target for stop_when_registered: running mean "
+        None, gt=0, le=1e6, description="accuracy target for stop_when_registered: running mean "
         "relative trajectory error vs the arm must be at most this")
-    max_wait_s: float = Field(0.0, ge=0, description="how long the loop may wait after a "
+    max_wait_s: float = Field(0.0, ge=0, le=3600, description="how long the loop may wait after a "
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")
-    sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0)
-    sfm_init_min_num_inliers: int = Field(30, ge=5)
-    sfm_abs_pose_min_num_inliers: int = Field(15, ge=5)
+    sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0, le=90)
+    sfm_init_min_num_inliers: int = Field(30, ge=5, le=1_000_000)
+    sfm_abs_pose_min_num_inliers: int = Field(15, ge=5, le=1_000_000)
     calibration_archive: Path | None = Field(
         None, description="caldata tar to decode with when the session records none")
 
@@ -91,7 +109,7 @@ class EmulateSection(StrictModel):
 class SessionConfig(BaseModel):
     """The whole session. ``source_path`` and ``raw`` remember where it came from."""
 
-    model_config = {"extra": "forbid", "frozen": True}
+    model_config = {"extra": "forbid", "frozen": True, "allow_inf_nan": False}
 
     session: SessionSection
     arm: SerializeAsAny[ArmSettings]
@@ -117,14 +135,19 @@ class SessionConfig(BaseModel):
 
 
 def load_config(path: str | Path) -> SessionConfig:
-    """Read and validate a YAML session config. Raises ConfigError (nothing else)."""
+    """Read and validate a YAML session config. Raises ConfigError (nothing else).
+
+    The YAML may not use anchors/aliases or repeat a key, nest deeper than 32 levels or be
+    longer than 1 MB; numbers must be finite (see :mod:`acquisition.strict_yaml`)."""
     path = Path(path)
     if not path.is_file():
         raise ConfigError(f"config file not found: {path}")
     try:
-        raw = yaml.safe_load(path.read_text())
-    except yaml.YAMLError as e:
+        raw = strict_yaml_loads(path.read_text(encoding="utf-8"))
+    except StrictYamlError as e:
         raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path}: cannot read the config: {e}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: the top level must be a mapping of sections")
     return parse_config(raw, source=path)
@@ -182,9 +205,13 @@ def _validate_scene(value: Any, where: str) -> SceneSettings:
 
 def _check_poses(config: SessionConfig, where: str) -> None:
     try:
-        poses = config.poses()
-    except (ValueError, FileNotFoundError) as e:
+        with np.errstate(all="raise"):  # an overflow is a config error, never a warning
+            poses = config.poses()
+    except (ValueError, FileNotFoundError, FloatingPointError, OverflowError) as e:
         raise ConfigError(f"{where}trajectory: {e}") from None
+    if len(poses) > MAX_POSES:
+        raise ConfigError(f"{where}trajectory has {len(poses)} poses, more than the "
+                          f"{MAX_POSES} a session may have")
     if not poses:
         raise ConfigError(f"{where}trajectory has zero poses; a session needs at least one")
     for n, pose in enumerate(poses):
@@ -208,8 +235,10 @@ def _describe(error: ValidationError, prefix: str = "") -> str:
     if first["type"] == "missing":
         return f"{field}: required field is missing"
     value = first.get("input")
-    shown = repr(value) if not isinstance(value, dict) else "{...}"
-    return f"{field} = {shown}: {msg}"
+    shown = "{...}" if isinstance(value, dict) else repr(value)
+    if len(shown) > 80:
+        shown = shown[:77] + "..."
+    return " ".join(f"{field} = {shown}: {msg}".split())
 
 
 _TRAJECTORY_TYPES = {"linear", "approach", "diagonal", "grid", "arc", "waypoints"}

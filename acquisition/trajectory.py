@@ -14,20 +14,32 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-import yaml
 from pydantic import Field, model_validator
 
-from drivers.settings import PoseSpec, StrictModel
+from acquisition.strict_yaml import StrictYamlError
+from acquisition.strict_yaml import loads as strict_yaml_loads
+from drivers.settings import (
+    MAX_POSES,
+    Angle_deg,
+    Coord_m,
+    Length_m,
+    PoseSpec,
+    Rotvec_rad,
+    StrictModel,
+    Vec3_m,
+)
 from rlff.geometry import Pose, rotvec_to_matrix
 
-Vec3 = tuple[float, float, float]
+Vec3 = Vec3_m  # positions and directions: finite, within +-100 m
+PoseCount = Annotated[int, Field(ge=1, le=MAX_POSES)]
+WaypointRow = tuple[Coord_m, Coord_m, Coord_m, Rotvec_rad, Rotvec_rad, Rotvec_rad]
 
 
 class Orientation(StrictModel):
     """Fixed camera orientation, or aim the optical axis at ``look_at_m``."""
 
-    rotvec_rad: Vec3 | None = None
-    rpy_deg: Vec3 | None = None
+    rotvec_rad: tuple[Rotvec_rad, Rotvec_rad, Rotvec_rad] | None = None
+    rpy_deg: tuple[Angle_deg, Angle_deg, Angle_deg] | None = None
     look_at_m: Vec3 | None = None
     up: Vec3 = (0.0, 0.0, 1.0)
 
@@ -58,8 +70,8 @@ class LinearTrajectory(_Base):
     type: Literal["linear"]
     start_m: Vec3
     direction: Vec3 = (0.0, 1.0, 0.0)
-    length_m: float = Field(gt=0)
-    n_poses: int = Field(ge=1)
+    length_m: Length_m
+    n_poses: PoseCount
 
     def poses(self) -> list[Pose]:
         d = _unit(self.direction, "direction")
@@ -73,8 +85,8 @@ class ApproachTrajectory(_Base):
     type: Literal["approach"]
     start_m: Vec3
     target_m: Vec3
-    distance_m: float = Field(gt=0)
-    n_poses: int = Field(ge=1)
+    distance_m: Length_m
+    n_poses: PoseCount
 
     def poses(self) -> list[Pose]:
         d = _unit(np.subtract(self.target_m, self.start_m), "target_m - start_m")
@@ -89,9 +101,9 @@ class DiagonalTrajectory(_Base):
     start_m: Vec3
     direction: Vec3 = (0.0, 1.0, 0.0)
     approach_direction: Vec3 = (1.0, 0.0, 0.0)
-    length_m: float = Field(gt=0)
-    approach_m: float = Field(gt=0)
-    n_poses: int = Field(ge=1)
+    length_m: Length_m
+    approach_m: Length_m
+    n_poses: PoseCount
 
     def poses(self) -> list[Pose]:
         side = _unit(self.direction, "direction")
@@ -107,11 +119,18 @@ class GridTrajectory(_Base):
 
     type: Literal["grid"]
     center_m: Vec3
-    rows: int = Field(ge=1)
-    cols: int = Field(ge=1)
-    spacing_m: float = Field(gt=0)
+    rows: PoseCount
+    cols: PoseCount
+    spacing_m: Length_m
     row_direction: Vec3 = (0.0, 0.0, -1.0)
     col_direction: Vec3 = (0.0, 1.0, 0.0)
+
+    @model_validator(mode="after")
+    def _size(self) -> GridTrajectory:
+        if self.rows * self.cols > MAX_POSES:
+            raise ValueError(f"rows x cols = {self.rows} x {self.cols} is more than the "
+                             f"{MAX_POSES} poses a session may have")
+        return self
 
     def poses(self) -> list[Pose]:
         r_dir = _unit(self.row_direction, "row_direction")
@@ -132,11 +151,11 @@ class ArcTrajectory(StrictModel):
 
     type: Literal["arc"]
     target_m: Vec3
-    radius_m: float = Field(gt=0)
-    height_m: float = 0.0
-    start_angle_deg: float
-    end_angle_deg: float
-    n_poses: int = Field(ge=1)
+    radius_m: Length_m
+    height_m: Coord_m = 0.0
+    start_angle_deg: Angle_deg
+    end_angle_deg: Angle_deg
+    n_poses: PoseCount
     up: Vec3 = (0.0, 0.0, 1.0)
 
     def poses(self) -> list[Pose]:
@@ -151,7 +170,7 @@ class WaypointsTrajectory(StrictModel):
     rotation vector in radians). A relative ``file`` is resolved against the config's folder."""
 
     type: Literal["waypoints"]
-    poses_ur: list[tuple[float, float, float, float, float, float]] | None = None
+    poses_ur: list[WaypointRow] | None = Field(None, max_length=MAX_POSES)
     file: Path | None = None
 
     @model_validator(mode="after")
@@ -173,25 +192,44 @@ def load_waypoints(path: Path | None) -> list[tuple[float, ...]]:
     if path is None or not Path(path).is_file():
         raise FileNotFoundError(f"waypoints file not found: {path}")
     path = Path(path)
+    if path.stat().st_size > MAX_WAYPOINT_FILE_BYTES:
+        raise ValueError(f"{path}: {path.stat().st_size} bytes, more than the "
+                         f"{MAX_WAYPOINT_FILE_BYTES} a waypoints file may have")
     if path.suffix.lower() in (".yaml", ".yml"):
-        rows = yaml.safe_load(path.read_text()) or []
+        try:
+            rows = strict_yaml_loads(path.read_text()) or []
+        except StrictYamlError as e:
+            raise ValueError(f"{path}: not valid YAML: {e}") from None
+        if not isinstance(rows, list):
+            raise ValueError(f"{path}: expected a list of [x, y, z, rx, ry, rz] rows")
     else:
         with path.open(newline="") as f:
             rows = [r for r in csv.reader(f) if r and not r[0].lstrip().startswith("#")]
         if rows and not _is_number(rows[0][0]):
             rows = rows[1:]
+    if len(rows) > MAX_POSES:
+        raise ValueError(f"{path}: {len(rows)} rows, more than the {MAX_POSES} poses a "
+                         "session may have")
     out = []
     for n, row in enumerate(rows, 1):
         try:
+            if isinstance(row, str | bytes) or any(isinstance(v, bool) for v in row):
+                raise TypeError
             values = tuple(float(v) for v in row)
-        except (TypeError, ValueError):
-            raise ValueError(f"{path}: row {n} is not six numbers: {row!r}") from None
+        except (TypeError, ValueError, OverflowError):
+            raise ValueError(f"{path}: row {n} is not six numbers: {str(row)[:80]}") from None
         if len(values) != 6:
             raise ValueError(f"{path}: row {n} has {len(values)} values, expected 6 "
                              "(x, y, z, rx, ry, rz)")
+        if not all(math.isfinite(v) for v in values) or max(map(abs, values[:3])) > 100 \
+                or max(map(abs, values[3:])) > 10:
+            raise ValueError(f"{path}: row {n} is not six finite numbers within +-100 m and "
+                             f"+-10 rad: {values}")
         out.append(values)
     return out
 
+
+MAX_WAYPOINT_FILE_BYTES = 2_000_000
 
 TrajectorySpec = Annotated[
     LinearTrajectory | ApproachTrajectory | DiagonalTrajectory | GridTrajectory
@@ -201,7 +239,7 @@ TrajectorySpec = Annotated[
 def _unit(v: object, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     n = float(np.linalg.norm(a))
-    if n < 1e-12:
+    if not n >= 1e-12:
         raise ValueError(f"{name} must be a non-zero vector")
     return a / n
 

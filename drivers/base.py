@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Self
 
+import numpy as np
+
 from drivers.clock import Clock
 from drivers.errors import ArmFault, ArmTimeout, NotConnectedError, WorkspaceViolation
 from drivers.settings import ArmSettings, CameraSettings, ExposureSettings, SyncSettings
@@ -97,14 +99,18 @@ class Arm(_Connectable):
 
     # checked, blocking moves --------------------------------------------------------------
     def check_target(self, target: Pose, speed_m_s: float | None = None) -> None:
-        """Raise WorkspaceViolation if ``target`` or the speed is outside the configured limits."""
+        """Raise WorkspaceViolation if ``target`` or the speed is outside the configured limits.
+
+        Fails closed: NaN anywhere (target, speed, or limits) is refused."""
         problem = self.settings.workspace.violation(target.translation_m)
+        if problem is None and not np.all(np.isfinite(target.rotation)):
+            problem = "its rotation is not finite"
         if problem:
             raise WorkspaceViolation(f"target {target} refused: {problem}; nothing moved")
         speed = self.settings.speed_m_s if speed_m_s is None else speed_m_s
-        if speed > self.settings.max_speed_m_s:
-            raise WorkspaceViolation(
-                f"speed {speed} m/s exceeds max_speed_m_s={self.settings.max_speed_m_s}")
+        if not 0 < speed <= self.settings.max_speed_m_s:
+            raise WorkspaceViolation(f"speed {speed} m/s is not within (0, max_speed_m_s="
+                                     f"{self.settings.max_speed_m_s}]; nothing moved")
 
     def start_move(self, target: Pose, speed_m_s: float | None = None) -> None:
         """Check then start a move; returns at once. Raises WorkspaceViolation, ArmError."""

@@ -224,8 +224,9 @@ class URArm(Arm):
         """Workspace box and TCP speed (base class), plus the joint limits in joint mode."""
         super().check_target(target, speed_m_s)
         s = self.settings
-        if s.move == "joint" and (s.joint_speed_rad_s > s.max_joint_speed_rad_s
-                                  or s.joint_acceleration_rad_s2 > s.max_joint_acceleration_rad_s2):
+        if s.move == "joint" and not (
+                s.joint_speed_rad_s <= s.max_joint_speed_rad_s
+                and s.joint_acceleration_rad_s2 <= s.max_joint_acceleration_rad_s2):
             raise WorkspaceViolation("joint speed/acceleration above the configured maximum")
 
     def _send_move(self, target: Pose, speed_m_s: float, acceleration_m_s2: float) -> None:
