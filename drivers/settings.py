@@ -18,7 +18,6 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from rlff.geometry import Pose
 
-
 #: Positions, lengths in a config: metres, generous for any lab (a UR arm reaches 1.3 m).
 Coord_m = Annotated[float, Field(ge=-100.0, le=100.0)]
 Length_m = Annotated[float, Field(gt=0.0, le=100.0)]
@@ -26,8 +25,6 @@ Length_m = Annotated[float, Field(gt=0.0, le=100.0)]
 Rotvec_rad = Annotated[float, Field(ge=-10.0, le=10.0)]
 Angle_deg = Annotated[float, Field(ge=-3600.0, le=3600.0)]
 Vec3_m = tuple[Coord_m, Coord_m, Coord_m]
-#: A timeout or delay in seconds: at most a day.
-Duration_s = Annotated[float, Field(ge=0.0, le=86_400.0)]
 #: The most poses a session may plan (10,000 full Illum LFRs are 530 GB).
 MAX_POSES = 10_000
 

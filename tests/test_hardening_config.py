@@ -65,8 +65,8 @@ def test_check_target_at_run_time_fails_closed(make_sim_config: Any) -> None:
 
     config = make_sim_config()
     ws = WorkspaceBox.model_construct(min_m=(NAN, NAN, NAN), max_m=(NAN, NAN, NAN))
-    settings = config.arm.model_copy(update={"workspace": ws})
-    arm = SimArm(settings, ManualClock())
+    arm = SimArm(config.arm, ManualClock())
+    arm.settings = config.arm.model_copy(update={"workspace": ws})  # escaped validation
     with pytest.raises(WorkspaceViolation):
         arm.check_target(Pose.from_rotvec(0.4, 0.0, 3.0, math.pi, 0, 0))
     with pytest.raises(WorkspaceViolation):

@@ -104,17 +104,21 @@ def test_clock_fit_outside_physical_bounds_is_refused(fake_box: Any, drift_ppm: 
 
 
 def test_fit_clock_rejects_unphysical_slopes_and_residuals() -> None:
-    host = np.arange(8) * 10 * MS
+    host = np.arange(8) * 100_000 * MS  # a ping every 100 s
+    box = np.arange(8) * 100_000_000
     rtt = np.full(8, 100_000)
-    good = fit_clock(np.arange(8) * 10_000, host, rtt)
+    good = fit_clock(box, host, rtt)
     assert abs(good.drift_ppm) < 1e-6
     with pytest.raises(SyncBoxError, match="ppm"):
-        fit_clock(-np.arange(8) * 10_000, host, rtt)  # box clock runs backwards
+        fit_clock(box[::-1].copy(), host, rtt)  # box clock runs backwards
     with pytest.raises(SyncBoxError, match="ppm"):
-        fit_clock(np.arange(8) * 20_000, host, rtt)  # twice as fast
-    noisy = np.arange(8) * 10_000 + np.array([0, 9000, -9000, 9000, -9000, 9000, -9000, 0])
+        fit_clock(box * 2, host, rtt)  # twice as fast
+    with pytest.raises(SyncBoxError, match="negative"):
+        fit_clock(box - 10**9, host, rtt)
+    noisy = box + np.array([0, 9000, -9000, 9000, -9000, 9000, -9000, 0])
     with pytest.raises(SyncBoxError, match="residual"):
         fit_clock(noisy, host, rtt)
+    assert fit_clock(noisy, host, rtt, max_residual_ns=20e6).pings_used == 8
 
 
 def test_settings_bound_the_sync_box() -> None:

@@ -17,6 +17,12 @@ the camera asks once, on its screen, to allow it.
 
 Every adb-shell / pyusb call goes through :meth:`IllumCamera._seam`, which converts library
 errors into :mod:`drivers.errors` types; the transport converts pyusb errors itself.
+
+Hostile input: every shell argument is quoted (:func:`shell_command`), config paths are
+plain absolute paths (:data:`CAMERA_PATH_RE`), device file names must match exactly
+(``fullmatch``: ``"100PHOTO\\n"`` is not a photo folder), a download may not grow past the
+size the camera announced nor run longer than its time cap (:class:`CappedBuffer`), and the
+calibration walk is bounded in depth and folder count (a directory loop ends in CameraError).
 """
 
 from __future__ import annotations
@@ -26,14 +32,16 @@ import io
 import logging
 import os
 import re
+import shlex
 import stat
 import tarfile
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from pydantic import Field
+from pydantic import Field, field_validator
 
 from drivers.base import CameraInfo, CapturedFile, LightFieldCamera
 from drivers.clock import Clock
@@ -58,28 +66,89 @@ EXPOSURE_MODES = {"manual": "EXPOSURE_MANUAL", "auto": "EXPOSURE_PROGRAM",
                   "iso_priority": "EXPOSURE_ISO_PRIORITY",
                   "shutter_priority": "EXPOSURE_SHUTTER_PRIORITY"}
 MAX_FOCUS_STEP, MAX_ZOOM_STEP = 1645, 1522  # user step ranges; model values are step / max
-PHOTO_DIR_RE = re.compile(r"^\d{3}PHOTO$")
-PICTURE_RE = re.compile(r"^IMG_\d{4}\.LFR$", re.IGNORECASE)
+PHOTO_DIR_RE = re.compile(r"\d{3}PHOTO")  # use with fullmatch (``$`` matches before "\n")
+PICTURE_RE = re.compile(r"IMG_\d{4}\.LFR", re.IGNORECASE)  # fullmatch too
+#: An absolute camera path of plain components (no spaces, quotes, ``$``, ``;``, ``..``).
+CAMERA_PATH_RE = re.compile(r"(/[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}){1,16}")
+MAX_CALIBRATION_DEPTH, MAX_CALIBRATION_DIRS, MAX_CALIBRATION_FILES = 8, 500, 10_000
 ProgressCallback = Callable[[str, int, int], None]
 
 
 class IllumSettings(CameraSettings):
     """Illum over USB/ADB. Times in seconds."""
 
-    serial: str | None = Field(None, description="USB serial (e.g. B5151500123); None = first")
-    usb_product_id: int | None = Field(None, description="restrict to this USB product id")
-    adb_key_path: str = Field("~/.android/adbkey",
+    serial: str | None = Field(None, pattern=r"^[A-Za-z0-9_-]{1,64}$",
+                               description="USB serial (e.g. B5151500123); None = first")
+    usb_product_id: int | None = Field(None, ge=0, le=0xFFFF,
+                                       description="restrict to this USB product id")
+    adb_key_path: str = Field("~/.android/adbkey", min_length=1, max_length=4096,
                               description="RSA private key; '.pub' beside it; made if absent")
     delete_after_download: bool = False
-    download_retries: int = Field(2, ge=0, description="extra attempts after a failed pull")
+    download_retries: int = Field(2, ge=0, le=10,
+                                  description="extra attempts after a failed pull")
     dcim_root: str = "/storage/sdcard1/DCIM"
-    calibration_dirs: tuple[str, ...] = ("/unitdata",)
-    usb_timeout_s: float = Field(1.0, gt=0, description="one USB bulk transfer")
-    command_timeout_s: float = Field(10.0, gt=0, description="an ordinary shell command")
-    auth_timeout_s: float = Field(30.0, gt=0, description="time to press 'allow' on the camera")
-    download_stall_timeout_s: float = Field(10.0, gt=0, description="no data this long = stall")
+    calibration_dirs: tuple[str, ...] = Field(("/unitdata",), max_length=8)
+    usb_timeout_s: float = Field(1.0, gt=0, le=60, description="one USB bulk transfer")
+    command_timeout_s: float = Field(10.0, gt=0, le=600,
+                                     description="an ordinary shell command")
+    auth_timeout_s: float = Field(30.0, gt=0, le=600,
+                                  description="time to press 'allow' on the camera")
+    download_stall_timeout_s: float = Field(10.0, gt=0, le=600,
+                                            description="no data this long = stall")
+    download_min_rate_mb_s: float = Field(
+        0.5, gt=0, le=1000, description="a download slower than this on average is cut "
+        "(time cap = stall timeout + announced size / this rate)")
+    max_picture_mb: float = Field(200.0, gt=0, le=4096,
+                                  description="refuse a picture announced larger than this")
     disable_inactivity_timeout: bool = True
     verify_download: bool = Field(True, description="check the LFR SHA-1s of each download")
+
+    @field_validator("dcim_root")
+    @classmethod
+    def _plain_path(cls, value: str) -> str:
+        return _camera_path(value)
+
+    @field_validator("calibration_dirs")
+    @classmethod
+    def _plain_paths(cls, value: tuple[str, ...]) -> tuple[str, ...]:
+        return tuple(_camera_path(v) for v in value)
+
+
+def _camera_path(value: str) -> str:
+    """A plain absolute camera path (it ends up in shell commands); ValueError otherwise."""
+    trimmed = value.rstrip("/") if value != "/" else value
+    if not CAMERA_PATH_RE.fullmatch(trimmed) or any(
+            part in (".", "..") for part in trimmed.split("/")):
+        raise ValueError(f"{value!r} is not a plain absolute camera path (letters, digits, "
+                         "'_', '.', '-' between slashes; no '..', spaces or shell characters)")
+    return trimmed
+
+
+def shell_command(*args: object) -> str:
+    """One shell command line with every argument quoted (``shlex.quote``)."""
+    return " ".join(shlex.quote(str(a)) for a in args)
+
+
+class CappedBuffer(io.BytesIO):
+    """The download target: raises DownloadInterrupted as soon as more than ``size`` bytes
+    arrive or ``deadline_s`` (from creation, read with ``clock``) has passed, so an endless
+    or inflated transfer is cut without buffering it."""
+
+    def __init__(self, path: str, size: int, deadline_s: float,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        super().__init__()
+        self.path, self.size, self.clock = path, size, clock
+        self.deadline_s = deadline_s
+        self._end = clock() + deadline_s
+
+    def write(self, data: Any) -> int:
+        if self.tell() + len(data) > self.size:
+            raise DownloadInterrupted(f"{self.path}: the camera sent more than the {self.size} "
+                                      "bytes it announced; download cut")
+        if self.clock() > self._end:
+            raise DownloadInterrupted(f"{self.path}: the download did not finish within "
+                                      f"{self.deadline_s:.0f} s (its time cap)")
+        return super().write(data)
 
 
 @dataclass(frozen=True)
@@ -201,7 +270,7 @@ class IllumCamera(LightFieldCamera):
         self._connected = True
         try:
             if self.settings.disable_inactivity_timeout:
-                self._shell("model set InactivityTimeoutSeconds 0")
+                self._shell(shell_command("model", "set", "InactivityTimeoutSeconds", 0))
             self._send_exposure(self.exposure)
         except DriverError:
             self.disconnect()
@@ -238,25 +307,28 @@ class IllumCamera(LightFieldCamera):
 
     def _send_exposure(self, exposure: ExposureSettings) -> None:
         """Send exposure mode, ISO, shutter (s), EV bias, zoom and focus steps."""
-        cmds = [f"model set exposureMode {EXPOSURE_MODES[exposure.mode]}"]
+        cmds = [("exposureMode", EXPOSURE_MODES[exposure.mode])]
         if exposure.mode in ("manual", "iso_priority"):
-            cmds.append(f"model set iso {exposure.iso}")
+            cmds.append(("iso", f"{exposure.iso}"))
         if exposure.mode in ("manual", "shutter_priority"):
-            cmds.append(f"model set shutterSpeed {exposure.shutter_s:.6g}")
+            cmds.append(("shutterSpeed", f"{exposure.shutter_s:.6g}"))
         if exposure.mode != "manual":
-            cmds.append(f"model set ExposureCompensation {exposure.ev_bias:g}")
+            cmds.append(("ExposureCompensation", f"{exposure.ev_bias:g}"))
         for step, top, key in ((exposure.zoom_step, MAX_ZOOM_STEP, "zoomPos"),
                                (exposure.focus_step, MAX_FOCUS_STEP, "focusPos")):
             if step is None:
                 continue
             if not 1 <= step <= top:
                 raise CameraError(f"{key} step {step} is outside the Illum's range 1..{top}")
-            cmds.append(f"model set {key} {step / top:.6f}")
-        for cmd in cmds:
-            self._shell(cmd)
+            cmds.append((key, f"{step / top:.6f}"))
+        for key, value in cmds:
+            self._shell(shell_command("model", "set", key, value))
 
     def _shots_remaining(self) -> int | None:
-        m = re.search(r"(\d+)", self._shell("state get shotsremaining"))
+        """The camera's count, sign included (a negative count means no room); None when the
+        reply holds no integer."""
+        m = re.search(r"(?<![\w.])([-+]?\d{1,12})(?![\w.])",
+                      self._shell(shell_command("state", "get", "shotsremaining")))
         return int(m.group(1)) if m else None
 
     def _list(self, path: str) -> list[tuple[str, int, int]]:
@@ -269,8 +341,9 @@ class IllumCamera(LightFieldCamera):
             raw = e.filename
             name = bytes(raw).decode("utf-8", "replace") if isinstance(raw, bytes | bytearray) \
                 else str(raw)
-            if name not in (".", ".."):
-                out.append((name, int(e.mode), int(e.size)))
+            if name in (".", "..") or not name or "/" in name or "\0" in name:
+                continue
+            out.append((name, int(e.mode), int(e.size)))
         return out
 
     def list_pictures(self) -> dict[str, int]:
@@ -278,9 +351,9 @@ class IllumCamera(LightFieldCamera):
         root = self.settings.dcim_root.rstrip("/")
         found: dict[str, int] = {}
         for name, mode, _ in self._list(root):
-            if stat.S_ISDIR(mode) and PHOTO_DIR_RE.match(name):
+            if stat.S_ISDIR(mode) and PHOTO_DIR_RE.fullmatch(name):
                 for fname, fmode, size in self._list(f"{root}/{name}"):
-                    if stat.S_ISREG(fmode) and PICTURE_RE.match(fname):
+                    if stat.S_ISREG(fmode) and PICTURE_RE.fullmatch(fname):
                         found[f"{root}/{name}/{fname}"] = size
         return found
 
@@ -291,17 +364,20 @@ class IllumCamera(LightFieldCamera):
         good to tens of ms; use a sync box for better). Raises CardFull, CaptureTimeout,
         DownloadInterrupted, CorruptCapture, CameraDisconnected."""
         timeout = timeout_s or self.settings.capture_timeout_s
-        if self._shots_remaining() == 0:
-            raise CardFull("the camera's SD card is full (0 shots remaining): download and "
-                           "delete pictures or insert an empty card")
+        shots = self._shots_remaining()
+        if shots is not None and shots <= 0:
+            raise CardFull(f"the camera's SD card is full ({shots} shots remaining): download "
+                           "and delete pictures or insert an empty card")
         before = self.list_pictures()
         t_mono, t_wall = self.clock.monotonic_ns(), self.clock.wall_ns()
-        out = self._shell("lyt captureBlocking 0", timeout_s=timeout, on_timeout=CaptureTimeout)
+        out = self._shell(shell_command("lyt", "captureBlocking", 0), timeout_s=timeout,
+                          on_timeout=CaptureTimeout)
         t_done = self.clock.monotonic_ns()
         after = self.list_pictures()
         new = sorted(set(after) - set(before))
         if not new:
-            if "full" in out.lower() or self._shots_remaining() == 0:
+            shots = self._shots_remaining()
+            if "full" in out.lower() or (shots is not None and shots <= 0):
                 raise CardFull(f"the camera's SD card is full, no picture was saved "
                                f"({out.strip() or 'no output'})")
             raise CaptureTimeout(f"the capture command returned but no new LFR appeared under "
@@ -309,7 +385,7 @@ class IllumCamera(LightFieldCamera):
         path = new[-1]
         data, attempts = self._download(path, after[path])
         if self.settings.delete_after_download:
-            self._shell(f"rm {path}")
+            self._shell(shell_command("rm", path))
         return CapturedFile(
             filename=path.rsplit("/", 1)[-1], data=data, exposure_host_monotonic_ns=t_mono,
             exposure_host_wall_ns=t_wall, camera_path=path,
@@ -338,8 +414,15 @@ class IllumCamera(LightFieldCamera):
                          f"{last}; the file is still on the card") from last
 
     def _pull(self, path: str, size: int) -> bytes:
+        """Download ``path`` of announced ``size`` bytes. Raises DownloadInterrupted (also
+        when the camera sends more than ``size`` or takes longer than the time cap),
+        CorruptCapture for an announced size above ``max_picture_mb``."""
         if self._adb is None:
             raise CameraDisconnected("the ADB connection was lost")
+        s = self.settings
+        if not 0 <= size <= s.max_picture_mb * 1e6:
+            raise CorruptCapture(f"{path}: the camera announces {size} bytes, more than "
+                                 f"max_picture_mb={s.max_picture_mb:g}; not downloaded")
         done = [0]
 
         def on_chunk(_path: str, nbytes: int, total: int) -> None:
@@ -347,7 +430,8 @@ class IllumCamera(LightFieldCamera):
             if self.progress is not None:
                 self.progress(path, done[0], total)
 
-        buf = io.BytesIO()
+        buf = CappedBuffer(path, size, s.download_stall_timeout_s
+                           + size / (s.download_min_rate_mb_s * 1e6))
         self._seam(f"downloading {path}", self._adb.pull, path, buf, progress_callback=on_chunk,
                    read_timeout_s=self.settings.download_stall_timeout_s,
                    on_timeout=DownloadInterrupted, on_protocol=DownloadInterrupted)
@@ -384,26 +468,23 @@ class IllumCamera(LightFieldCamera):
     # ---- information ----------------------------------------------------------------------
     def info(self) -> CameraInfo:
         """Model, USB serial, firmware, battery (%) and shots remaining."""
-        battery = re.search(r"(\d+(?:\.\d+)?)\s*percent charged", self._shell("batgauge"))
-        firmware = self._shell("getprop ro.build.display.id").strip()
+        battery = re.search(r"(?<![\d.])(\d{1,3}(?:\.\d{1,3})?)\s*percent charged",
+                            self._shell(shell_command("batgauge")))
+        level = float(battery.group(1)) if battery else None
+        firmware = self._shell(shell_command("getprop", "ro.build.display.id")).strip()[:200]
         serial = (self._transport.device_serial if self._transport else None) or ""
         return CameraInfo(model="Lytro ILLUM", serial=serial, firmware=firmware,
-                          battery_percent=float(battery.group(1)) if battery else None,
+                          battery_percent=level if level is not None and level <= 100
+                          else None,
                           shots_remaining=self._shots_remaining())
 
     def calibration_archive(self) -> bytes | None:
         """The first ``calibration_dirs`` entry that exists and holds files, as a tar (paths
-        relative to it); None when none does. Blocks while downloading."""
+        relative to it); None when none does. Blocks while downloading. Raises CameraError
+        when the folder tree is deeper than 8 levels or has more than 500 folders or 10,000
+        files (a directory loop on the card): a partial calibration is never returned."""
         for root in self.settings.calibration_dirs:
-            files: list[tuple[str, int]] = []
-            stack = [root.rstrip("/")]
-            while stack and len(files) < 10_000:
-                d = stack.pop()
-                for name, mode, _ in self._list(d):
-                    if stat.S_ISDIR(mode):
-                        stack.append(f"{d}/{name}")
-                    elif stat.S_ISREG(mode):
-                        files.append((f"{d}/{name}", mode))
+            files = self._walk_calibration(root.rstrip("/"))
             if not files:
                 continue
             out = io.BytesIO()
@@ -415,3 +496,24 @@ class IllumCamera(LightFieldCamera):
                     tar.addfile(member, io.BytesIO(data))
             return out.getvalue()
         return None
+
+    def _walk_calibration(self, root: str) -> list[tuple[str, int]]:
+        files: list[tuple[str, int]] = []
+        stack, folders = [(root, 0)], 0
+        while stack:
+            d, depth = stack.pop()
+            folders += 1
+            if depth > MAX_CALIBRATION_DEPTH or folders > MAX_CALIBRATION_DIRS:
+                raise CameraError(f"the calibration folder {root} is deeper than "
+                                  f"{MAX_CALIBRATION_DEPTH} levels or has more than "
+                                  f"{MAX_CALIBRATION_DIRS} folders (a directory loop at {d}?); "
+                                  "not downloaded")
+            for name, mode, _ in self._list(d):
+                if stat.S_ISDIR(mode):
+                    stack.append((f"{d}/{name}", depth + 1))
+                elif stat.S_ISREG(mode):
+                    files.append((f"{d}/{name}", mode))
+            if len(files) > MAX_CALIBRATION_FILES:
+                raise CameraError(f"the calibration folder {root} holds more than "
+                                  f"{MAX_CALIBRATION_FILES} files; not downloaded")
+        return files

@@ -22,11 +22,17 @@ Pings are repeated every ``resync_interval_s`` while the box is used, over a win
 pulse so its time is interpolated between pings rather than extrapolated (an Arduino's
 ceramic resonator can drift by 0.1-0.5 %, i.e. milliseconds per second). Serial reads wait
 in real time; the host timestamps come from the injected :class:`drivers.clock.Clock`.
+
+Replies are parsed strictly: a counter is 1-19 decimal digits (no sign, no exponent) below
+2^63, and the clock fit must be physical (|drift| <= ``max_drift_ppm``, rms residual <=
+``max_fit_residual_us``); anything else raises :class:`SyncBoxError` (a malformed ``F`` line
+is logged and ignored, so its exposure falls back to the camera's time).
 """
 
 from __future__ import annotations
 
 import logging
+import re
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -42,24 +48,44 @@ from drivers.settings import SyncSettings
 
 _LOG = logging.getLogger(__name__)
 PROTOCOL_NAME = "rlff-syncbox"
+_COUNTER_RE = re.compile(r"[0-9]{1,19}")
+MAX_BOX_US = 2**63 - 1
+#: A pulse mapped further than this from the host's "now" is nonsense (bad fit or bad line).
+PULSE_WINDOW_NS = 60 * 1_000_000_000
+
+
+def parse_box_us(text: str, line: str) -> int:
+    """The box counter in ``text`` (a field of ``line``); SyncBoxError unless it is a plain
+    unsigned decimal below 2^63."""
+    if not _COUNTER_RE.fullmatch(text) or int(text) > MAX_BOX_US:
+        raise SyncBoxError(f"the sync box sent a malformed time {text[:30]!r} in "
+                           f"{line[:60]!r}; expected an unsigned microsecond counter")
+    return int(text)
 
 
 class SerialSyncSettings(SyncSettings):
     """The serial sync box. Times in seconds unless the name says otherwise."""
 
-    port: str = Field(..., description="serial device, e.g. /dev/ttyACM0")
-    baud: int = Field(115200, gt=0)
-    reply_timeout_s: float = Field(0.5, gt=0, description="wait for one reply")
-    ping_count: int = Field(16, ge=3, description="pings per (re)synchronisation")
-    ping_interval_s: float = Field(0.01, ge=0, description="pause between pings")
-    resync_interval_s: float = Field(30.0, gt=0)
-    fit_window_s: float = Field(300.0, gt=0, description="pings older than this are dropped")
-    pings_after_pulse: int = Field(4, ge=0, description="pings right after each pulse so its "
-                                   "time is interpolated, not extrapolated (0 = off)")
-    boot_wait_s: float = Field(2.0, ge=0, description="Arduinos reset when the port opens")
+    port: str = Field(..., min_length=1, max_length=256,
+                      description="serial device, e.g. /dev/ttyACM0")
+    baud: int = Field(115200, ge=300, le=4_000_000)
+    reply_timeout_s: float = Field(0.5, gt=0, le=60, description="wait for one reply")
+    ping_count: int = Field(16, ge=3, le=1000, description="pings per (re)synchronisation")
+    ping_interval_s: float = Field(0.01, ge=0, le=10, description="pause between pings")
+    resync_interval_s: float = Field(30.0, gt=0, le=86_400)
+    fit_window_s: float = Field(300.0, gt=0, le=86_400,
+                                description="pings older than this are dropped")
+    pings_after_pulse: int = Field(4, ge=0, le=100, description="pings right after each pulse "
+                                   "so its time is interpolated, not extrapolated (0 = off)")
+    boot_wait_s: float = Field(2.0, ge=0, le=60,
+                               description="Arduinos reset when the port opens")
     fire_trigger: bool = Field(False, description="send T in arm_trigger()")
-    pulse_offset_us: float = Field(0.0, description="known lag of the sync pulse after the "
-                                                    "exposure start; subtracted")
+    pulse_offset_us: float = Field(0.0, ge=-1e6, le=1e6, description="known lag of the sync "
+                                   "pulse after the exposure start; subtracted")
+    max_drift_ppm: float = Field(1000.0, gt=0, le=10_000, description="refuse a clock fit "
+                                 "whose rate differs more from the host's (a broken box)")
+    max_fit_residual_us: float = Field(2000.0, gt=0, le=1e6, description="refuse a clock "
+                                       "fit whose rms residual exceeds this ping jitter budget")
 
 
 @dataclass(frozen=True)
@@ -81,10 +107,19 @@ class ClockFit:
         return (1000.0 / self.slope_ns_per_us - 1.0) * 1e6
 
 
-def fit_clock(box_us: np.ndarray, host_ns: np.ndarray, rtt_ns: np.ndarray) -> ClockFit:
+def fit_clock(box_us: np.ndarray, host_ns: np.ndarray, rtt_ns: np.ndarray,
+              max_drift_ppm: float = 1000.0, max_residual_ns: float = 2e6) -> ClockFit:
     """Least-squares line through (box_us, host_ns), dropping pings with a slow round trip.
-    With fewer than two points or no spread in box time the slope is fixed at 1000 ns/us."""
-    box, host, rtt = (np.asarray(a, dtype=np.int64) for a in (box_us, host_ns, rtt_ns))
+    With fewer than two points or no spread in box time the slope is fixed at 1000 ns/us.
+
+    Raises SyncBoxError for a fit outside physical bounds: |drift| above ``max_drift_ppm``
+    (or a box clock running backwards) or an rms residual above ``max_residual_ns``."""
+    try:
+        box, host, rtt = (np.asarray(a, dtype=np.int64) for a in (box_us, host_ns, rtt_ns))
+    except (OverflowError, ValueError, TypeError) as exc:
+        raise SyncBoxError(f"sync box clock fit: times out of range ({exc})") from None
+    if box.size == 0 or np.any(box < 0):
+        raise SyncBoxError("sync box clock fit: no pings, or negative box times")
     keep = rtt <= 1.5 * np.median(rtt) + 1
     box, host = box[keep], host[keep]
     b0, h0 = int(box[-1]), int(host[-1])
@@ -94,8 +129,18 @@ def fit_clock(box_us: np.ndarray, host_ns: np.ndarray, rtt_ns: np.ndarray) -> Cl
     else:
         slope, intercept = 1000.0, float(np.mean(y - 1000.0 * x))
     resid = y - (intercept + slope * x)
-    return ClockFit(b0, h0 + round(intercept), float(slope),
-                    float(np.sqrt(np.mean(resid**2))), int(len(x)))
+    fit = ClockFit(b0, h0 + round(intercept), float(slope),
+                   float(np.sqrt(np.mean(resid**2))), int(len(x)))
+    if not (np.isfinite(fit.slope_ns_per_us) and fit.slope_ns_per_us > 0
+            and abs(fit.drift_ppm) <= max_drift_ppm):
+        raise SyncBoxError(f"sync box clock fit is not physical: drift {fit.drift_ppm:.4g} ppm "
+                           f"(limit +-{max_drift_ppm:g} ppm); the box clock is broken or its "
+                           "replies are garbage")
+    if not fit.residual_rms_ns <= max_residual_ns:
+        raise SyncBoxError(f"sync box clock fit residual {fit.residual_rms_ns / 1e3:.0f} us rms "
+                           f"exceeds the jitter budget {max_residual_ns / 1e3:.0f} us; the "
+                           "serial link is too noisy or the box times are garbage")
+    return fit
 
 
 @SYNC_BOXES.register("serial", SerialSyncSettings)
@@ -110,8 +155,6 @@ class SerialSyncBox(SyncBox):
         self._port: Any = None
         self._rx = bytearray()
         self._pings: list[tuple[int, int, int]] = []  # (box_us, host_mid_ns, rtt_ns)
-        self._pongs: dict[str, int] = {}
-        self._acks: list[int] = []
         self._flashes: list[int] = []
         self._token = 0
         self.fit: ClockFit | None = None
@@ -189,18 +232,17 @@ class SerialSyncBox(SyncBox):
         return [ln for ln in lines if ln]
 
     def _dispatch(self, line: str) -> None:
+        """Record unsolicited lines (flash pulses); malformed ones are logged and dropped."""
         parts = line.split()
-        try:
-            if parts[0] == "F" and len(parts) == 2:
-                self._flashes.append(int(parts[1]))
-            elif parts[0] == "P" and len(parts) == 3:
-                self._pongs[parts[1]] = int(parts[2])
-            elif parts[:2] == ["OK", "T"] and len(parts) == 3:
-                self._acks.append(int(parts[2]))
-            elif parts[0] == "ERR":
-                _LOG.warning("sync box error: %s", line)
-        except ValueError:
-            _LOG.warning("sync box sent a malformed line %r", line)
+        if parts[:1] == ["F"]:
+            try:
+                if len(parts) != 2:
+                    raise SyncBoxError(f"malformed pulse line {line[:60]!r}")
+                self._flashes.append(parse_box_us(parts[1], line))
+            except SyncBoxError as exc:
+                _LOG.warning("sync box pulse ignored: %s", exc)
+        elif parts[:1] == ["ERR"]:
+            _LOG.warning("sync box error: %s", line[:200])
 
     def _wait(self, match: Any, timeout_s: float, raise_on_timeout: bool = True) -> str | None:
         """Read and dispatch lines until ``match(line)``; None (or SyncBoxError) on timeout."""
@@ -223,9 +265,19 @@ class SerialSyncBox(SyncBox):
         token = f"h{self._token}"
         t0 = self.clock.monotonic_ns()
         self._write(f"P {token}")
-        self._wait(lambda ln: ln.startswith(f"P {token} "), self.settings.reply_timeout_s)
+        line = self._wait(lambda ln: ln.split()[:2] == ["P", token],
+                          self.settings.reply_timeout_s)
         t1 = self.clock.monotonic_ns()
-        return self._pongs.pop(token), (t0 + t1) // 2, t1 - t0
+        assert line is not None
+        parts = line.split()
+        if len(parts) != 3:
+            raise SyncBoxError(f"the sync box sent a malformed ping reply {line[:60]!r}; "
+                               "expected 'P <token> <box_us>'")
+        box_us = parse_box_us(parts[2], line)
+        if self._pings and box_us < self._pings[-1][0] - self.settings.max_fit_residual_us:
+            raise SyncBoxError(f"the sync box clock went backwards ({box_us} us after "
+                               f"{self._pings[-1][0]} us): did the box reset?")
+        return box_us, (t0 + t1) // 2, t1 - t0
 
     def resync(self, count: int | None = None) -> ClockFit:
         """Ping ``count`` (default ``ping_count``) times and refit over the window.
@@ -239,7 +291,8 @@ class SerialSyncBox(SyncBox):
         window_ns = round(self.settings.fit_window_s * 1e9)
         self._pings = [p for p in self._pings if now - p[1] <= window_ns]
         box, host, rtt = (np.array(c) for c in zip(*self._pings, strict=True))
-        self.fit = fit_clock(box, host, rtt)
+        self.fit = fit_clock(box, host, rtt, self.settings.max_drift_ppm,
+                             self.settings.max_fit_residual_us * 1e3)
         self._last_sync_ns = now
         _LOG.debug("sync box clock fit: drift %.2f ppm, rms %.0f ns over %d pings",
                    self.fit.drift_ppm, self.fit.residual_rms_ns, self.fit.pings_used)
@@ -261,9 +314,14 @@ class SerialSyncBox(SyncBox):
         """Pulse the trigger output; host ns at which the box did it. Raises SyncBoxError."""
         self._require_connected()
         self._write("T")
-        line = self._wait(lambda ln: ln.startswith("OK T "), self.settings.reply_timeout_s)
+        line = self._wait(lambda ln: ln.split()[:2] == ["OK", "T"],
+                          self.settings.reply_timeout_s)
         assert line is not None
-        return self.box_to_host_ns(int(line.split()[2]))
+        parts = line.split()
+        if len(parts) != 3:
+            raise SyncBoxError(f"the sync box sent a malformed trigger reply {line[:60]!r}; "
+                               "expected 'OK T <box_us>'")
+        return self.box_to_host_ns(parse_box_us(parts[2], line))
 
     def arm_trigger(self) -> None:
         """Forget earlier pulses (resyncing first if due); fire the trigger if configured."""
@@ -287,4 +345,10 @@ class SerialSyncBox(SyncBox):
         self._flashes.clear()
         if self.settings.pings_after_pulse:
             self.resync(self.settings.pings_after_pulse)
-        return self.box_to_host_ns(box_us)
+        host_ns = self.box_to_host_ns(box_us)
+        now = self.clock.monotonic_ns()
+        if not abs(host_ns - now) <= PULSE_WINDOW_NS:
+            raise SyncBoxError(f"the sync pulse at box time {box_us:.0f} us maps to "
+                               f"{(host_ns - now) / 1e9:+.3g} s from now; the box clock or "
+                               "its pulse line is wrong")
+        return host_ns

@@ -18,8 +18,9 @@ class URArmSettings(ArmSettings):
     """A UR e-Series / CB3 arm driven through ur_rtde (RTDE + the uploaded control script)."""
 
     type: Literal["ur"] = "ur"
-    host: str = Field(description="controller IP address (or 127.0.0.N for the emulator)")
-    rtde_frequency_hz: float = Field(500.0, gt=0, le=500,
+    host: str = Field(min_length=1, max_length=253, pattern=r"^[A-Za-z0-9.:-]+$",
+                      description="controller IP address (or 127.0.0.N for the emulator)")
+    rtde_frequency_hz: float = Field(500.0, ge=1, le=500,
                                      description="RTDE stream rate; 500 e-Series, 125 CB3")
     move: Literal["linear", "joint"] = Field(
         "linear", description="linear: moveL (straight TCP path, speed in m/s); "
@@ -27,18 +28,19 @@ class URArmSettings(ArmSettings):
     on_protective_stop: Literal["abort", "wait_and_recover"] = Field(
         "abort", description="abort: raise ArmFault; wait_and_recover: unlock the stop "
         "(after the controller's 5 s hold-off), re-upload the script and retry the move once")
-    reconnect_attempts: int = Field(3, ge=0, description="tries after a lost connection")
-    reconnect_delay_s: float = Field(1.0, ge=0, description="wait before each reconnect try")
-    joint_speed_rad_s: float = Field(0.5, gt=0, description="moveJ joint speed, rad/s")
-    joint_acceleration_rad_s2: float = Field(1.0, gt=0, description="moveJ accel, rad/s^2")
-    max_joint_speed_rad_s: float = Field(1.0, gt=0, description="refuse faster joint moves")
-    max_joint_acceleration_rad_s2: float = Field(3.0, gt=0)
-    stop_deceleration_m_s2: float = Field(2.0, gt=0, description="stopL deceleration, m/s^2")
-    recover_timeout_s: float = Field(15.0, gt=0, description="give up unlocking after this")
-    stale_state_s: float = Field(1.0, gt=0, description="a pose stream that has not "
+    reconnect_attempts: int = Field(3, ge=0, le=100, description="tries after a lost connection")
+    reconnect_delay_s: float = Field(1.0, ge=0, le=600,
+                                     description="wait before each reconnect try")
+    joint_speed_rad_s: float = Field(0.5, gt=0, le=6.3, description="moveJ joint speed, rad/s")
+    joint_acceleration_rad_s2: float = Field(1.0, gt=0, le=40, description="moveJ accel, rad/s^2")
+    max_joint_speed_rad_s: float = Field(1.0, gt=0, le=6.3, description="refuse faster joint moves")
+    max_joint_acceleration_rad_s2: float = Field(3.0, gt=0, le=40)
+    stop_deceleration_m_s2: float = Field(2.0, gt=0, le=40, description="stopL deceleration, m/s^2")
+    recover_timeout_s: float = Field(15.0, gt=0, le=600, description="give up unlocking after this")
+    stale_state_s: float = Field(1.0, gt=0, le=60, description="a pose stream that has not "
                                  "advanced for this long counts as a lost connection")
-    position_tolerance_m: float = Field(0.002, gt=0, description="target reached within")
-    angle_tolerance_rad: float = Field(0.005, gt=0)
+    position_tolerance_m: float = Field(0.002, gt=0, le=0.1, description="target reached within")
+    angle_tolerance_rad: float = Field(0.005, gt=0, le=0.5)
 
     @model_validator(mode="after")
     def _joint_limits(self) -> URArmSettings:

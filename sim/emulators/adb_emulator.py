@@ -20,7 +20,11 @@ Fault injection (attributes of :class:`AdbDeviceEmulator`; one-shot ones reset t
 (``lyt captureBlocking`` never returns), ``stall_download_after_bytes`` (a RECV stops sending
 part-way), ``unplug_during_download_after_bytes``, ``corrupt_next_capture`` (flip a byte of
 the stored file), ``card.full`` (no room: no picture, 0 shots remaining), and
-:meth:`FakeUsbDevice.unplug`.
+:meth:`FakeUsbDevice.unplug`. Hostile devices: ``shell_overrides`` (command -> raw output),
+``extra_entries`` (folder -> extra ``(name, mode, size)`` LIST entries, e.g. names with a
+newline or announced sizes that lie), ``loop_dirs`` (folders that contain themselves, like a
+symlink loop), ``oversize_next_download_bytes`` (a RECV sends that many bytes more than the
+file holds) and ``endless_next_download`` (a RECV never ends).
 """
 
 from __future__ import annotations
@@ -131,6 +135,7 @@ class _Stream:
     host_id: int
     service: str
     outbox: deque[bytes] = field(default_factory=deque)
+    refill: Callable[[], bytes] | None = None  # more data when the outbox runs dry (endless)
     awaiting_okay: bool = False
     close_when_drained: bool = False
     closed_by_device: bool = False
@@ -166,6 +171,12 @@ class AdbDeviceEmulator:
         self.unplug_during_download_after_bytes: int | None = None
         self.corrupt_next_capture = False
         self.on_unplug: Callable[[], None] = lambda: None
+        # hostile device
+        self.shell_overrides: dict[str, bytes] = {}
+        self.extra_entries: dict[str, list[tuple[str, int, int]]] = {}
+        self.loop_dirs: set[str] = set()
+        self.oversize_next_download_bytes: int | None = None
+        self.endless_next_download = False
         # counters for tests
         self.auth_prompts = 0
         self.captures = 0
@@ -305,6 +316,10 @@ class AdbDeviceEmulator:
         stream = self._streams[local]
         if stream.awaiting_okay or stream.closed_by_device:
             return
+        if not stream.outbox and stream.refill is not None:
+            data = stream.refill()
+            stream.outbox.extend(data[i:i + self._peer_maxdata]
+                                 for i in range(0, len(data), self._peer_maxdata))
         if stream.outbox:
             self._send(WRTE, local, stream.host_id, stream.outbox.popleft())
             stream.awaiting_okay = True
@@ -323,7 +338,7 @@ class AdbDeviceEmulator:
             del buf[:SYNC_HDR.size + length]
             if req == b"LIST":
                 out = bytearray()
-                for name, mode, size, mtime in self.card.listdir(path) or []:
+                for name, mode, size, mtime in self._listdir(path):
                     raw = name.encode()
                     out += struct.pack("<4s4I", b"DENT", mode, size, mtime, len(raw)) + raw
                 out += struct.pack("<4s4I", b"DONE", 0, 0, 0, 0)
@@ -347,6 +362,23 @@ class AdbDeviceEmulator:
                 msg = f"unsupported sync request {req!r}".encode()
                 self._queue(local, struct.pack("<4sI", b"FAIL", len(msg)) + msg)
 
+    def _listdir(self, path: str) -> list[tuple[str, int, int, int]]:
+        """The card's listing plus the hostile extras and self-containing loop folders."""
+        key = path.rstrip("/") or "/"
+        entries = self.card.listdir(key)
+        looping = any(key == d or key.startswith(d + "/") for d in self.loop_dirs)
+        children = [d.rpartition("/")[2] for d in self.loop_dirs
+                    if (d.rpartition("/")[0] or "/") == key]
+        if entries is None and not (looping or children or key in self.extra_entries):
+            return []
+        out = list(entries or [(".", stat.S_IFDIR | 0o775, 4096, 0),
+                               ("..", stat.S_IFDIR | 0o775, 4096, 0)])
+        out += [(n, m, size, 0) for n, m, size in self.extra_entries.get(key, [])]
+        out += [(c, stat.S_IFDIR | 0o775, 4096, 0) for c in children]
+        if looping:
+            out.append(("loop", stat.S_IFDIR | 0o775, 4096, 0))
+        return out
+
     def _recv(self, local: int, path: str) -> None:
         entry = self.card.files.get(path)
         if entry is None:
@@ -354,6 +386,15 @@ class AdbDeviceEmulator:
             self._queue(local, struct.pack("<4sI", b"FAIL", len(msg)) + msg)
             return
         data = entry[0]
+        if self.oversize_next_download_bytes:
+            data = data + bytes(self.oversize_next_download_bytes)
+            self.oversize_next_download_bytes = None
+        if self.endless_next_download:
+            self.endless_next_download = False
+            chunk = struct.pack("<4sI", b"DATA", SYNC_DATA_MAX) + bytes(SYNC_DATA_MAX)
+            self._streams[local].refill = lambda: chunk * 16
+            self._queue(local, chunk)
+            return
         limit, unplug = self.stall_download_after_bytes, self.unplug_during_download_after_bytes
         cut = limit if limit is not None else unplug
         self.stall_download_after_bytes = self.unplug_during_download_after_bytes = None
@@ -398,6 +439,8 @@ class AdbDeviceEmulator:
         if not argv:
             return b"", True
         name, args = argv[0], argv[1:]
+        if " ".join(argv) in self.shell_overrides:
+            return self.shell_overrides[" ".join(argv)], True
         if name == "lyt" and args[:1] in (["captureBlocking"], ["capture"]):
             if self.hang_next_capture:
                 self.hang_next_capture = False

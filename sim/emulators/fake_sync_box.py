@@ -9,6 +9,8 @@ ping replies (``ping_jitter_us``, modelling asymmetric USB-serial latency).
 
 :meth:`flash` simulates a hot-shoe pulse at a host time: the ``F <box_us>`` line is written
 after ``pulse_latency_s`` of real time. ``silent = True`` makes the box ignore everything.
+``mangle`` (a function of each outgoing line; None drops it) makes a hostile or broken box:
+negative or garbage counters, extra fields, overflowing numbers.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import select
 import threading
 import time
 import tty
+from collections.abc import Callable
 from types import TracebackType
 from typing import Self
 
@@ -40,6 +43,7 @@ class FakeSyncBox:
         self.pulse_latency_s = pulse_latency_s
         self.ping_jitter_us = ping_jitter_us
         self.silent = False
+        self.mangle: Callable[[str], str | None] | None = None
         self.triggers = 0
         self.received: list[str] = []
         self._rng = random.Random(seed)
@@ -97,6 +101,11 @@ class FakeSyncBox:
     def _send(self, line: str) -> None:
         if self.silent or self._stop.is_set():
             return
+        if self.mangle is not None:
+            mangled = self.mangle(line)
+            if mangled is None:
+                return
+            line = mangled
         with self._write_lock, contextlib.suppress(OSError):
             os.write(self._master, (line + "\n").encode("ascii"))
 

@@ -29,7 +29,7 @@ class ArmFaultSpec(StrictModel):
     """Inject a fault during move number ``at_move`` (0-based) once ``after_fraction`` of it
     has been travelled."""
 
-    at_move: int = Field(ge=0)
+    at_move: int = Field(ge=0, le=1_000_000)
     kind: Literal["protective_stop", "emergency_stop", "timeout", "disconnect"]
     after_fraction: float = Field(0.5, ge=0, le=1)
     recoverable: bool = True
@@ -39,12 +39,14 @@ class SimArmSettings(ArmSettings):
     type: Literal["sim"] = "sim"
     home: PoseSpec | None = Field(
         None, description="start pose; default: workspace centre, camera looking down")
-    command_latency_s: float = Field(0.002, ge=0)
-    position_noise_m: float = Field(0.0, ge=0, description="repeatability, 1-sigma per axis")
-    rotation_noise_rad: float = Field(0.0, ge=0)
-    controller_uptime_s: float = Field(3600.0, ge=0, description="controller clock at boot")
-    seed: int = 0
-    faults: list[ArmFaultSpec] = Field(default_factory=list)
+    command_latency_s: float = Field(0.002, ge=0, le=10)
+    position_noise_m: float = Field(0.0, ge=0, le=0.1,
+                                    description="repeatability, 1-sigma per axis")
+    rotation_noise_rad: float = Field(0.0, ge=0, le=0.5)
+    controller_uptime_s: float = Field(3600.0, ge=0, le=1e9,
+                                       description="controller clock at boot")
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    faults: list[ArmFaultSpec] = Field(default_factory=list, max_length=1000)
 
 
 @dataclass

@@ -38,7 +38,7 @@ from sim.fakes.rig import SimRig
 class CameraFaultSpec(StrictModel):
     """Inject a fault into capture number ``at_capture`` (0-based, counting every attempt)."""
 
-    at_capture: int = Field(ge=0)
+    at_capture: int = Field(ge=0, le=1_000_000)
     kind: Literal["timeout", "disconnect", "corrupt"]
 
 
@@ -46,11 +46,14 @@ class SimCameraSettings(CameraSettings):
     type: Literal["sim"] = "sim"
     source: Literal["render", "replay"] = "render"
     replay_path: Path | None = Field(None, description="session .mcap or folder of .LFR files")
-    replay_tolerance_m: float = Field(0.002, gt=0, description="pose match for MCAP replay")
-    serial: str = "SIM0000001"
-    exposure_latency_s: float = Field(0.05, ge=0, description="trigger to picture ready")
-    transfer_rate_mb_s: float = Field(40.0, gt=0, description="simulated USB download rate")
-    faults: list[CameraFaultSpec] = Field(default_factory=list)
+    replay_tolerance_m: float = Field(0.002, gt=0, le=1.0,
+                                      description="pose match for MCAP replay")
+    serial: str = Field("SIM0000001", pattern=r"^[A-Za-z0-9_-]{1,64}$")
+    exposure_latency_s: float = Field(0.05, ge=0, le=600,
+                                      description="trigger to picture ready")
+    transfer_rate_mb_s: float = Field(40.0, gt=0, le=100_000,
+                                     description="simulated USB download rate")
+    faults: list[CameraFaultSpec] = Field(default_factory=list, max_length=1000)
 
     @model_validator(mode="after")
     def _replay_needs_path(self) -> SimCameraSettings:
