@@ -14,6 +14,8 @@ import sys
 from collections.abc import Callable, Sequence
 from types import ModuleType
 
+from rich.markup import escape
+
 import acquisition.commands
 from acquisition.config import ConfigError
 from acquisition.exitcodes import (
@@ -25,7 +27,14 @@ from acquisition.exitcodes import (
 )
 from drivers.errors import DriverError
 from rlff.lytro.container import LfrFormatError
+from rlff.lytro.metadata import MetadataError
 from rlff.session_format import SessionFileError
+
+#: Errors that mean "this file is unreadable or damaged" (exit 4): the session file, the LFR
+#: container, its frame metadata. (A calibration that does not fit the picture is a usage
+#: error, exit 2.)
+FILE_ERRORS = (SessionFileError, LfrFormatError, MetadataError, FileNotFoundError,
+               FileExistsError)
 
 # The order of `rlff-capture --help`: the session commands first, then the analysis ones.
 FIRST = ("run", "plan", "info", "recover", "emulate", "doctor")
@@ -41,11 +50,26 @@ def command_modules() -> list[ModuleType]:
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser; each subcommand's parser carries its ``run`` as ``args.run``."""
     p = argparse.ArgumentParser(prog="rlff-capture", description=__doc__.splitlines()[0])
+    p.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = p.add_subparsers(dest="command", required=True)
     for module in command_modules():
         module.add_parser(sub)
         sub.choices[module.COMMAND].set_defaults(run=module.run)
     return p
+
+
+def _version() -> str:
+    from importlib import metadata
+
+    try:
+        return metadata.version("rlff-capture")
+    except metadata.PackageNotFoundError:
+        return "0+unknown (not installed)"
+
+
+def _one_line(error: BaseException) -> str:
+    """The message on one line, escaped so brackets in it are not read as rich markup."""
+    return escape(" ".join(str(error).split()))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -54,19 +78,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return run(args)
     except ConfigError as e:
-        console.print(f"[red]config error[/]: {e}")
+        console.print(f"[red]config error[/]: {_one_line(e)}", highlight=False)
         return EXIT_CONFIG
-    except (SessionFileError, LfrFormatError, FileNotFoundError, FileExistsError) as e:
-        console.print(f"[red]file error[/]: {e}")
+    except FILE_ERRORS as e:
+        console.print(f"[red]file error[/] ({type(e).__name__}): {_one_line(e)}",
+                      highlight=False)
         return EXIT_FILE
     except DriverError as e:
-        console.print(f"[red]hardware error[/] ({type(e).__name__}): {e}")
+        console.print(f"[red]hardware error[/] ({type(e).__name__}): {_one_line(e)}",
+                      highlight=False)
         return EXIT_ABORTED
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")
         return EXIT_INTERRUPTED
     except ValueError as e:  # ResumeError, RecoverError and other named input problems
-        console.print(f"[red]error[/]: {e}")
+        console.print(f"[red]error[/]: {_one_line(e)}", highlight=False)
         return EXIT_CONFIG
 
 

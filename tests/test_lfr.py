@@ -297,9 +297,12 @@ def test_truncated_written_file(small: tuple[np.ndarray, bytes, bytes]) -> None:
 
 def test_truncated_real_demo(demo: bytes) -> None:
     _assert_truncations_raise(demo)
-    # TOC first: a cut on a section boundary parses, but the TOC's references are missing
+    # TOC first: a cut on a section boundary fails verification (the TOC's references are
+    # missing); asked to accept that, it parses and lists them
     for header, _, _ in _structure(demo)[1:]:
-        cut = read_lfr(demo[:header])
+        with pytest.raises(LfrFormatError, match="absent section"):
+            read_lfr(demo[:header])
+        cut = read_lfr(demo[:header], allow_missing_refs=True)
         assert cut.missing_refs() and set(cut.missing_refs()) <= set(read_lfr(demo).refs())
     assert read_lfr(demo).missing_refs() == []
 
@@ -335,7 +338,8 @@ def test_hostile_toc_nesting_raises_format_error() -> None:
     assert info.value.offset == 16 + 96
     ref = "sha1-" + "a" * 40
     nested = '{"x": [' * 300 + json.dumps({"imageRef": ref}) + "]}" * 300  # 600 levels deep
-    lfr = read_lfr(encode_lfr([LfrSection.build("LFM", nested.encode())]))
+    lfr = read_lfr(encode_lfr([LfrSection.build("LFM", nested.encode())]),
+                   allow_missing_refs=True)
     assert lfr.missing_refs() == [ref]
 
 

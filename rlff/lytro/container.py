@@ -16,8 +16,9 @@ Lytro's desktop software put the LFM first. The table of contents (TOC) refers t
 name, e.g. ``frames[0].frame.imageRef``; it may also hold the frame metadata inline
 (``frames[0].frame.metadata``), as the real demo file does. First-generation (F01) files keep
 the frame under ``picture.frameArray[0].frame`` instead; both are understood. Processed F01
-``-stk.lfp`` files refer to frame sections that live in the original raw file, so a TOC
-reference without a section is not by itself an error (see ``LfrFile.missing_refs``).
+``-stk.lfp`` files refer to frame sections that live in the original raw file, so verification
+accepts absent references only when asked to (``read_lfr(..., allow_missing_refs=True)``, see
+``LfrFile.missing_refs``).
 
 Every malformed input raises ``LfrFormatError`` (a ``ValueError``) with the byte offset of the
 problem; nothing here raises ``IndexError``, ``struct.error`` or ``json`` errors.
@@ -330,15 +331,17 @@ def _parse_section(data: bytes, pos: int) -> tuple[LfrSection | None, int]:
 
 
 def read_lfr(source: bytes | bytearray | memoryview | str | os.PathLike[str],
-             verify: bool = True) -> LfrFile:
+             verify: bool = True, *, allow_missing_refs: bool = False) -> LfrFile:
     """Parse an LFR/LFP container from bytes or a file path.
 
-    With ``verify`` every section's SHA-1 is checked against its name. Also checks that there
-    is exactly one LFM section and that it is a JSON object. It does not require every TOC
-    reference to be present (real processed LFPs refer to sections of another file); use
-    ``LfrFile.missing_refs()`` for that, e.g. to catch a file cut exactly on a section boundary.
-    Raises ``LfrFormatError`` for any malformed input, ``OSError`` if a path cannot be read.
-    Blocks while reading the file (a full Illum LFR is ~53 MB).
+    With ``verify`` every section's SHA-1 is checked against its name, and every section the
+    TOC refers to (``imageRef``, ``metadataRef``, ``privateMetadataRef``, thumbnails...) must
+    be in the file: a file cut on a section boundary, or whose TOC was altered, fails.
+    ``allow_missing_refs=True`` accepts absent references (processed first-generation
+    ``-stk.lfp`` files refer to sections of the original raw file; ``LfrFile.missing_refs()``
+    lists them). Always checks that there is exactly one LFM section and that it is a JSON
+    object. Raises ``LfrFormatError`` for any malformed input, ``OSError`` if a path cannot
+    be read. Blocks while reading the file (a full Illum LFR is ~53 MB).
     """
     data = _load(source)
     if len(data) < MAGIC_LEN or data[:MAGIC_LEN] != FILE_MAGIC:
@@ -373,13 +376,19 @@ def read_lfr(source: bytes | bytearray | memoryview | str | os.PathLike[str],
         raise LfrFormatError("more than one LFM table-of-contents section", lfm[1].offset)
     lfr = LfrFile(sections)
     _ = lfr.toc  # raises if the LFM payload is not a JSON object
+    if verify and not allow_missing_refs:
+        missing = lfr.missing_refs()
+        if missing:
+            raise LfrFormatError(f"the table of contents refers to {len(missing)} absent "
+                                 f"section(s), first {missing[0]} (file truncated or altered)")
     return lfr
 
 
 def verify_lfr(source: bytes | bytearray | memoryview | str | os.PathLike[str]) -> list[str]:
-    """Check the structure and every SHA-1; return the verified section names in file order.
+    """Check the structure, every SHA-1 and that every TOC reference is present; return the
+    verified section names in file order.
 
-    Raises ``LfrFormatError`` naming the first bad section.
+    Raises ``LfrFormatError`` naming the first bad or absent section.
     """
     return read_lfr(source, verify=True).names()
 
