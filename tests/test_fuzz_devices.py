@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
-from typing import Any
 
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -31,8 +30,7 @@ NUMBERISH = st.one_of(
 
 
 # ---- sync box -------------------------------------------------------------------------------
-@FUZZ
-@settings(max_examples=40)
+@settings(FUZZ, max_examples=40)
 @given(kind=st.sampled_from(["P", "OK T", "F"]), reply=NUMBERISH)
 def test_hostile_sync_box_replies(kind: str, reply: str) -> None:
     clock = ManualClock()
@@ -82,8 +80,7 @@ def test_hostile_camera_replies(key: Path) -> None:
     cam = camera(backend, key, download_retries=0)
     outcomes = {"ok": 0, "camera_error": 0}
 
-    @FUZZ
-    @settings(max_examples=60)
+    @settings(FUZZ, max_examples=60)
     @given(command=st.sampled_from([*SHELL, "names", "sizes"]),
            reply=st.one_of(NUMBERISH, st.binary(max_size=40).map(
                lambda b: b.decode("latin-1"))))
@@ -114,7 +111,3 @@ def test_hostile_camera_replies(key: Path) -> None:
     with cam:
         case()
     assert sum(outcomes.values()) >= 30, outcomes
-
-
-def _unused(*_: Any) -> None:
-    return None

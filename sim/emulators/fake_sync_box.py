@@ -107,7 +107,7 @@ class FakeSyncBox:
                 return
             line = mangled
         with self._write_lock, contextlib.suppress(OSError):
-            os.write(self._master, (line + "\n").encode("ascii"))
+            os.write(self._master, (line + "\n").encode("utf-8", "replace"))
 
     def _answer(self, line: str) -> None:
         self.received.append(line)
