@@ -25,6 +25,7 @@ from acquisition.exitcodes import (
     EXIT_INTERRUPTED,
     console,
 )
+from acquisition.orchestrator import StorageError
 from drivers.errors import DriverError
 from rlff.lytro.container import LfrFormatError
 from rlff.lytro.metadata import MetadataError
@@ -87,6 +88,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DriverError as e:
         console.print(f"[red]hardware error[/] ({type(e).__name__}): {_one_line(e)}",
                       highlight=False)
+        return EXIT_ABORTED
+    except StorageError as e:
+        console.print(f"[red]storage error[/]: {_one_line(e)}", highlight=False)
         return EXIT_ABORTED
     except KeyboardInterrupt:
         console.print("[yellow]interrupted[/]")

@@ -27,6 +27,8 @@ def build_hardware(config: SessionConfig, clock: Clock) -> tuple[Arm, LightField
         rig = SimRig(config.scene)
         shared.append(rig)
     arm = ARMS.build(config.arm, BuildContext(clock, tuple(shared)))
+    if rig is not None and config.arm.type != "sim":
+        rig.pose_source = lambda: arm.state().pose  # a real driver's arm does not publish
     if config.emulate.illum_usb and rig is not None:
         shared.append(_emulated_illum_bus(rig, arm))
     ctx = BuildContext(clock, tuple(shared))
@@ -37,7 +39,7 @@ def _emulated_illum_bus(rig: SimRig, arm: Arm) -> UsbBusOverride:
     serial = "SIM0000001"  # the simulated world's white images carry this serial
 
     def picture() -> bytes:
-        pose = rig.camera_pose or arm.state().pose  # a real driver's arm does not publish
+        pose = rig.camera_pose or arm.state().pose
         return bytes(rig.world.capture_lfr(pose, serial=serial))
 
     backend, _device, emulator = make_illum_usb(picture, serial=serial)

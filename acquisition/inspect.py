@@ -81,6 +81,10 @@ def print_info(path: str | Path, console: Console | None = None) -> IntegrityRep
     for e in c.events:
         if e.get("kind") not in ("start",):
             console.print(f"  event [magenta]{e.get('kind')}[/]: {e.get('message', '')}")
-    console.print("[green]integrity: all captures verified" if report.ok
-                  else "[red]integrity: PROBLEMS found (see table)")
+    if not report.ok:
+        console.print("[red]integrity: PROBLEMS found (see table)")
+    elif not c.good_captures:
+        console.print("[yellow]integrity: nothing to verify (0 captures)")
+    else:
+        console.print(f"[green]integrity: all captures verified ({len(c.good_captures)})")
     return report

@@ -8,8 +8,10 @@ every fault into a recorded event and a :class:`SessionResult` that says how to 
 from __future__ import annotations
 
 import contextlib
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Literal, Protocol
 
 from acquisition.config import CaptureSection
@@ -85,6 +87,24 @@ class CaptureFailed(CameraError):
     """A pose could not be captured within the configured retries."""
 
 
+class StorageError(RuntimeError):
+    """The session file cannot take another capture (disk full, write failed)."""
+
+
+#: A full Illum LFR is ~53 MB; until the first picture says otherwise, expect this much.
+DEFAULT_CAPTURE_BYTES = 60_000_000
+#: Room kept free beyond the next capture: its preview, messages, the abort event, the footer.
+SPACE_MARGIN_BYTES = 16_000_000
+
+
+def disk_free_bytes(folder: Path) -> int:
+    """Free bytes on the file system holding ``folder`` (or its nearest existing parent)."""
+    probe = Path(folder).absolute()
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    return shutil.disk_usage(probe).free
+
+
 class NullProgress:
     def start(self, total: int, done: int) -> None:
         return None
@@ -101,7 +121,8 @@ class Orchestrator:
                  recorder: SessionRecorder, clock: Clock, capture: CaptureSection,
                  progress: ProgressSink | None = None,
                  quality: QualityHook | None = None,
-                 operator: Callable[[str], bool] | None = None) -> None:
+                 operator: Callable[[str], bool] | None = None,
+                 free_bytes: Callable[[], int] | None = None) -> None:
         self.arm, self.camera, self.sync = arm, camera, sync
         self.recorder, self.clock, self.capture_cfg = recorder, clock, capture
         self.progress = progress or NullProgress()
@@ -109,6 +130,13 @@ class Orchestrator:
         self.operator = operator or (lambda message: False)
         self._last_status = ""
         self._attempts: dict[int, int] = {}
+        self._total = 0
+        self._expected_bytes = DEFAULT_CAPTURE_BYTES
+        self.free_bytes = free_bytes or (lambda: disk_free_bytes(recorder.path.parent))
+
+    def _name(self, n: int) -> str:
+        """How messages name pose index ``n``: 1-based, of the planned total ("pose 2/8")."""
+        return f"pose {n + 1}/{self._total}"
 
     # ---- public --------------------------------------------------------------------------
     def run(self, poses: Sequence[Pose], skip: frozenset[int] = frozenset(),
@@ -116,9 +144,12 @@ class Orchestrator:
         """Visit every pose not in ``skip``; blocks until done, aborted or interrupted.
 
         KeyboardInterrupt is caught: the arm is stopped, the event recorded, and an
-        ``interrupted`` result returned. Hardware is not disconnected here.
+        ``interrupted`` result returned. A full disk (checked before every capture) or a
+        failed write of the session file aborts the same way, recording the abort event if
+        the file still takes it. Hardware is not disconnected here.
         """
         self._attempts = dict(attempts_so_far or {})
+        self._total = len(poses)
         todo = [n for n in range(len(poses)) if n not in skip]
         done = len(poses) - len(todo)
         result = SessionResult("complete", captured=[])
@@ -143,14 +174,23 @@ class Orchestrator:
         except KeyboardInterrupt:
             self._safe_stop()
             result.status, result.failed_pose = "interrupted", current
-            result.message = f"interrupted by the operator at pose {current}"
+            result.message = f"interrupted by the operator at {self._name(current)}"
             self.recorder.record_event("interrupted", result.message, current)
         except (DriverError, CaptureFailed) as e:
             self._safe_stop()
             result.status, result.failed_pose = "aborted", current
-            result.message = f"pose {current}: {type(e).__name__}: {e}"
+            result.message = f"{self._name(current)}: {type(e).__name__}: {e}"
             self.recorder.record_event("abort", result.message, current,
                                        {"error_type": type(e).__name__})
+        except (StorageError, OSError) as e:
+            self._safe_stop()
+            result.status, result.failed_pose = "aborted", current
+            why = e if isinstance(e, StorageError) else \
+                f"writing the session file failed ({e.strerror or e})"
+            result.message = f"{self._name(current)}: {why}"
+            with contextlib.suppress(Exception):  # the file may not take even this
+                self.recorder.record_event("abort", result.message, current,
+                                           {"error_type": type(e).__name__})
         else:
             self.recorder.record_event(result.status, result.message or "all poses captured")
         return result
@@ -188,6 +228,7 @@ class Orchestrator:
         attempts = self.capture_cfg.retries + 1
         last: BaseException | None = None
         for _ in range(attempts):
+            self._check_space()
             # Attempt numbers run on across retries, recaptures and inserted views of a pose,
             # so every attachment name is unique.
             attempt = self._attempts[n] = self._attempts.get(n, 0) + 1
@@ -200,7 +241,8 @@ class Orchestrator:
             except CameraError as e:
                 last = e
                 self.recorder.record_failed_capture(n, attempt, e, state)
-                self._last_status = f"pose {n}: attempt {attempt} failed ({type(e).__name__})"
+                self._last_status = (f"{self._name(n)}: attempt {attempt} failed "
+                                     f"({type(e).__name__})")
                 self.progress.note(self._last_status)
                 self._recover_camera(e)
                 self.clock.sleep(self.capture_cfg.retry_delay_s)
@@ -211,10 +253,20 @@ class Orchestrator:
                 n, attempt, captured, state, commanded, self.arm.tool_offset,
                 self.camera.exposure.model_dump(mode="json"), exposure_ns,
                 "sync_box" if sync_ns is not None else "camera", preview, role)
-            self._last_status = f"pose {n}: ok ({len(captured.data) / 1e6:.1f} MB)"
+            self._expected_bytes = max(self._expected_bytes, len(captured.data))
+            self._last_status = f"{self._name(n)}: ok ({len(captured.data) / 1e6:.1f} MB)"
             self._quality_call("after_capture", n, attempt, captured, state)
             return captured
         raise CaptureFailed(f"no good capture after {attempts} attempts; last error: {last}")
+
+    def _check_space(self) -> None:
+        """Raise StorageError unless the disk holds the next capture with margin to spare."""
+        need = self._expected_bytes + SPACE_MARGIN_BYTES
+        free = self.free_bytes()
+        if free < need:
+            raise StorageError(f"only {free / 1e6:.0f} MB free next to the session file, a "
+                               f"capture needs up to {need / 1e6:.0f} MB; free space, then "
+                               "resume")
 
     def _recover_camera(self, error: CameraError) -> None:
         if isinstance(error, CameraDisconnected) and self.capture_cfg.reconnect_camera:
@@ -227,7 +279,7 @@ class Orchestrator:
         action = self._quality_call("next_action", n)
         while action is not None and action.kind != "stop":
             self.recorder.record_decision(n, action.kind, action.reason)
-            self.progress.note(f"quality: {action.kind} at pose {n} ({action.reason})")
+            self.progress.note(f"quality: {action.kind} at {self._name(n)} ({action.reason})")
             target = pose if action.kind == "recapture" else action.pose
             if target is not None:
                 self._move(n, target)  # zero-length for a recapture where the arm already is

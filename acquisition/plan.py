@@ -1,10 +1,12 @@
 """``rlff-capture plan``: validate a config, show the poses, estimate the duration, plot the path.
 
-Nothing moves and no hardware is contacted.
+Nothing moves, no hardware is contacted and no folder is created. For a simulated camera (or
+the emulated Illum) one capture is rendered and timed, since rendering dominates such a run.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from acquisition.config import SessionConfig
+from acquisition.progress import plural
 from drivers.motion import pose_move_s
 from rlff.geometry import Pose
 
@@ -26,6 +29,7 @@ class PlanSummary:
     settle_s: float
     capture_s: float
     path_m: float
+    render_each_s: float = 0.0  # measured time to render one simulated capture (0: real camera)
 
     @property
     def total_s(self) -> float:
@@ -40,17 +44,38 @@ def summarise(config: SessionConfig) -> PlanSummary:
         d_m, d_rad = a.distance_to(b)
         path_m += d_m
         move_s += pose_move_s(d_m, d_rad, arm.speed_m_s, arm.acceleration_m_s2)
-    # the simulated camera's configured latency; a real Illum: ~1 s capture + ~3 s download
-    capture_each = getattr(config.camera, "exposure_latency_s", 0.0) + 0.1 \
-        if config.camera.type == "sim" else ILLUM_CAPTURE_S
+    # a real Illum: ~1 s capture + ~3 s download; a simulated one: its configured latency
+    # and transfer time plus the render time, measured on one capture
+    render_s = 0.0
+    if config.camera.type == "sim" or config.emulate.illum_usb:
+        render_s, size = measure_render(config, poses[0])
+        capture_each = render_s + getattr(config.camera, "exposure_latency_s", 0.0) + \
+            size / (getattr(config.camera, "transfer_rate_mb_s", 40.0) * 1e6) + 0.05
+        if config.emulate.illum_usb:
+            capture_each += size / 20e6  # the emulated USB transfer
+    else:
+        capture_each = ILLUM_CAPTURE_S
     return PlanSummary(poses, move_s, arm.settle_time_s * len(poses),
-                       capture_each * len(poses), path_m)
+                       capture_each * len(poses), path_m, render_s)
+
+
+def measure_render(config: SessionConfig, pose: Pose) -> tuple[float, int]:
+    """(seconds, bytes) of rendering one simulated LFR at ``pose`` (replay mode: 0 s)."""
+    if getattr(config.camera, "source", "render") != "render":
+        return 0.0, 0
+    from sim.world.scene import SceneSettings
+    from sim.world.simworld import SimWorld
+
+    world = SimWorld(config.scene or SceneSettings())
+    t0 = time.perf_counter()
+    data = world.capture_lfr(pose)
+    return time.perf_counter() - t0, len(data)
 
 
 def print_plan(config: SessionConfig, console: Console | None = None) -> PlanSummary:
     console = console or Console()
     s = summarise(config)
-    table = Table(title=f"{config.session.name}: {len(s.poses)} poses "
+    table = Table(title=f"{config.session.name}: {plural(len(s.poses), 'pose')} "
                         f"({config.trajectory.type})")
     for col in ("#", "x (m)", "y (m)", "z (m)", "rx", "ry", "rz (rad)", "step (mm)"):
         table.add_column(col, justify="right")
@@ -58,7 +83,7 @@ def print_plan(config: SessionConfig, console: Console | None = None) -> PlanSum
     for n, p in enumerate(s.poses):
         ur = p.to_ur()
         step = "" if prev is None else f"{prev.distance_to(p)[0] * 1e3:.1f}"
-        table.add_row(str(n), *(f"{v:+.4f}" for v in ur), step)
+        table.add_row(str(n + 1), *(f"{v:+.4f}" for v in ur), step)
         prev = p
     console.print(table)
     console.print(f"all poses inside the workspace box {config.arm.workspace.min_m} .. "
@@ -66,7 +91,9 @@ def print_plan(config: SessionConfig, console: Console | None = None) -> PlanSum
                   f"<= limit {config.arm.max_speed_m_s} m/s")
     console.print(f"path {s.path_m:.3f} m; estimated duration {s.total_s:.1f} s "
                   f"(moves {s.move_s:.1f} s, settling {s.settle_s:.1f} s, "
-                  f"captures {s.capture_s:.1f} s)")
+                  f"captures {s.capture_s:.1f} s"
+                  + (f", of which rendering {s.render_each_s:.2f} s per simulated capture, "
+                     "measured" if s.render_each_s else "") + ")")
     return s
 
 
@@ -106,7 +133,8 @@ def plot_plan(config: SessionConfig, path: str | Path, frustum_m: float = 0.03) 
     ax.set_title(f"{config.session.name}: {len(poses)} poses, workspace box in red")
     ax.legend(loc="upper left")
     out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
+    if not out.parent.is_dir():
+        raise FileNotFoundError(f"folder for the plot does not exist: {out.parent}")
     fig.savefig(out, dpi=110, bbox_inches="tight")
     plt.close(fig)
     return out

@@ -17,6 +17,11 @@ from rich.progress import (
 )
 
 
+def plural(n: int, word: str) -> str:
+    """``1 pose``, ``2 poses``."""
+    return f"{n} {word}" + ("" if n == 1 else "s")
+
+
 class RichProgress:
     """pose k/N, elapsed, ETA and the last capture's status on one live line."""
 

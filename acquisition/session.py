@@ -17,9 +17,18 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
-from acquisition.config import SessionConfig
+from acquisition.config import ConfigError, SessionConfig
 from acquisition.hardware import build_hardware
-from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
+from acquisition.orchestrator import (
+    DEFAULT_CAPTURE_BYTES,
+    SPACE_MARGIN_BYTES,
+    Orchestrator,
+    ProgressSink,
+    QualityPlan,
+    SessionResult,
+    StorageError,
+    disk_free_bytes,
+)
 from acquisition.recorder import SessionRecorder
 from drivers.clock import Clock, SystemClock
 from rlff import session_format as sf
@@ -34,6 +43,7 @@ class SessionOutcome:
     path: Path
     result: SessionResult
     resumed_from: Path | None = None
+    closed_ok: bool = True  # False: the footer could not be written (run `recover` first)
 
 
 def software_version() -> str:
@@ -83,10 +93,18 @@ def check_resumable(config: SessionConfig, contents: sf.SessionContents) -> None
         "arm.type": (meta.get("arm_type"), config.arm.type),
     }
     for what, (recorded, now) in checks.items():
-        if recorded != now:
-            raise ResumeError(f"cannot resume {contents.path}: its {what} is {recorded!r} but "
-                              f"this config has {now!r}; resume with the config it was "
+        if recorded == now:
+            continue
+        if what.startswith("trajectory"):
+            n_then, n_now = meta.get("n_poses", "?"), len(config.poses())
+            differs = (f"{n_then} vs {n_now} poses" if str(n_then) != str(n_now)
+                       else f"the same {n_now} poses but at different positions")
+            raise ResumeError(f"cannot resume {contents.path}: its planned trajectory differs "
+                              f"from this config's ({differs}); resume with the config it was "
                               "recorded with")
+        raise ResumeError(f"cannot resume {contents.path}: its {what} is {recorded!r} but "
+                          f"this config has {now!r}; resume with the config it was "
+                          "recorded with")
 
 
 @dataclass(frozen=True)
@@ -114,11 +132,20 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
     rt = runtime or SessionRuntime()
     clock, resume, out_dir = rt.clock, rt.resume, rt.out_dir
     poses = config.poses()
+    folder = Path(out_dir) if out_dir else (Path(resume).parent if resume
+                                            else config.session.output_dir)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"the output folder {folder} exists and is not a folder; choose "
+                          "another --out or session.output_dir")
     previous = sf.read_session(resume) if resume else None
     if previous is not None:
         check_resumable(config, previous)
     skip = frozenset(previous.captured_pose_indices()) if previous else frozenset()
     attempts = previous.attempts_used() if previous else {}
+    if previous is not None and skip >= set(range(len(poses))):
+        return SessionOutcome(previous.path, SessionResult(
+            "complete", message=f"{previous.path.name} already holds all {len(poses)} poses; "
+            "nothing to resume, no file written"), previous.path)
     arm, camera, sync = build_hardware(config, clock)
     with contextlib.ExitStack() as hw:
         # Connect everything before creating the file: a camera that is not there costs no
@@ -132,20 +159,35 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
             calibration = previous.attachment(sf.CALIBRATION_ATTACHMENT)
         quality_tar = rt.quality.calibration(calibration) if rt.quality else None
         path = resumed_path(resume, out_dir) if resume else session_path(config, out_dir, clock)
-        recorder = SessionRecorder(path, clock)
+        need = DEFAULT_CAPTURE_BYTES + SPACE_MARGIN_BYTES + len(calibration or b"") + (
+            previous.path.stat().st_size if previous is not None else 0)
+        free = disk_free_bytes(path.parent)
+        if free < need:
+            raise StorageError(f"only {free / 1e6:.0f} MB free in {path.parent}, the session "
+                               f"file needs at least {need / 1e6:.0f} MB to start; nothing was "
+                               "written")
+        recorder = _start_recorder(path, clock)
+        closed_ok = True
         try:
-            if previous is not None:
-                recorder.copy_records_from(previous.path)
-                recorder.record_event("resumed", f"resumed from {previous.path.name}",
-                                      details={"captured": sorted(skip)})
-            recorder.add_metadata(sf.SESSION_METADATA, _session_metadata(config, previous))
-            recorder.add_metadata(sf.CAMERA_METADATA, {
-                "model": info.model, "serial": info.serial, "firmware": info.firmware})
-            if calibration is not None and (
-                    previous is None or sf.CALIBRATION_ATTACHMENT not in previous.attachment_names):
-                recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
-                                calibration)
-            recorder.checkpoint()
+            try:
+                if previous is not None:
+                    recorder.copy_records_from(previous.path)
+                    recorder.record_event("resumed", f"resumed from {previous.path.name}",
+                                          details={"captured": sorted(skip)})
+                recorder.add_metadata(sf.SESSION_METADATA, _session_metadata(config, previous))
+                recorder.add_metadata(sf.CAMERA_METADATA, {
+                    "model": info.model, "serial": info.serial, "firmware": info.firmware})
+                if calibration is not None and (previous is None or sf.CALIBRATION_ATTACHMENT
+                                                not in previous.attachment_names):
+                    recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
+                                    calibration)
+                recorder.checkpoint()
+            except OSError as e:  # nothing worth keeping yet: leave no broken file behind
+                with contextlib.suppress(Exception):
+                    recorder.close()
+                _discard(recorder.path)
+                raise StorageError(f"cannot write the session file {recorder.path}: "
+                                   f"{e.strerror or e}; nothing was kept") from None
             quality = rt.quality.start(quality_tar, recorder) \
                 if rt.quality and quality_tar is not None else None
             orchestrator = Orchestrator(arm, camera, sync, recorder, clock, config.capture,
@@ -157,8 +199,29 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                     with contextlib.suppress(Exception):  # closing twice after a failure is ok
                         quality.close()
         finally:
-            recorder.close()
-    return SessionOutcome(path, result, previous.path if previous else None)
+            try:
+                recorder.close()
+            except OSError:  # disk full at the footer: the records before it are salvageable
+                closed_ok = False
+    return SessionOutcome(path, result, previous.path if previous else None, closed_ok)
+
+
+def _start_recorder(path: Path, clock: Clock) -> SessionRecorder:
+    """Create the session file; on a write failure leave no (empty) file behind and raise
+    StorageError."""
+    try:
+        return SessionRecorder(path, clock)
+    except OSError as e:
+        if isinstance(e, FileExistsError):
+            raise
+        _discard(path)
+        raise StorageError(f"cannot create the session file {path}: {e.strerror or e}; "
+                           "nothing was written") from None
+
+
+def _discard(path: Path) -> None:
+    with contextlib.suppress(OSError):
+        path.unlink()
 
 
 def _session_metadata(config: SessionConfig, previous: sf.SessionContents | None

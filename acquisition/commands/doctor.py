@@ -3,15 +3,18 @@
 Checks, in order: the config; the Python packages the backends need; the arm (ports reachable,
 then a real connection through the driver: modes, remote control, pose); the camera (on USB,
 ADB accepted, battery and shots remaining, card space); the sync box (answers); disk space for
-the planned session. Nothing moves.
+the planned session. Nothing moves and nothing is written (no ADB key is generated; a
+missing one is reported). Exit status: 0 ready, 2 the config is invalid, 5 other problems.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import shutil
 import socket
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +23,8 @@ from rich.console import Console
 from rich.table import Table
 
 from acquisition.config import ConfigError, SessionConfig, load_config
+from acquisition.exitcodes import EXIT_CONFIG, EXIT_OK, EXIT_PROBLEMS
+from acquisition.progress import plural
 from drivers.errors import DriverError
 
 COMMAND = "doctor"
@@ -54,8 +59,10 @@ def run(args: argparse.Namespace) -> int:
     console.print(table)
     bad = [c for c in checks if not c.ok]
     console.print("[green]ready for a session" if not bad else
-                  f"[red]{len(bad)} problem(s): fix them before `rlff-capture run`")
-    return 0 if not bad else 3
+                  f"[red]{plural(len(bad), 'problem')}: fix them before `rlff-capture run`")
+    if not bad:
+        return EXIT_OK
+    return EXIT_CONFIG if bad[0].name == "config" else EXIT_PROBLEMS
 
 
 def diagnose(config_path: Path, timeout_s: float = 2.0) -> list[Check]:
@@ -150,6 +157,19 @@ def _camera(config: SessionConfig) -> list[Check]:
     from acquisition.hardware import build_hardware
     from drivers.clock import SystemClock
 
+    key = getattr(config.camera, "adb_key_path", None)
+    throwaway: tempfile.TemporaryDirectory[str] | None = None
+    if key is not None and not Path(os.path.expanduser(key)).is_file():
+        if not config.emulate.illum_usb:
+            return [Check("camera ADB key", False, f"no ADB key at {key} (doctor only reads; "
+                          "it does not create one)", "`rlff-capture run` creates it and the "
+                          "camera asks once to allow this computer; or copy the key that "
+                          "platform-tools `adb` uses (~/.android/adbkey)")]
+        # the emulated camera accepts any key: probe it with a throwaway one, removed after
+        throwaway = tempfile.TemporaryDirectory(prefix="rlff-doctor-")
+        config = config.model_copy(update={"camera": config.camera.model_copy(
+            update={"adb_key_path": str(Path(throwaway.name) / "adbkey")})})
+
     def build() -> object:
         return build_hardware(config, SystemClock())[1]
 
@@ -162,9 +182,13 @@ def _camera(config: SessionConfig) -> list[Check]:
             raise DriverError(detail + f" < {len(config.poses())} planned poses")
         return detail
 
-    return [_with_device("camera", build, probe,
-                         "see README 'Lytro Illum over USB' (udev rule, ADB, key); replace "
-                         "the card or battery if low")]
+    try:
+        return [_with_device("camera", build, probe,
+                             "see README 'Lytro Illum over USB' (udev rule, ADB, key); replace "
+                             "the card or battery if low")]
+    finally:
+        if throwaway is not None:
+            throwaway.cleanup()
 
 
 def _sync(config: SessionConfig) -> list[Check]:

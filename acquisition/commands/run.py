@@ -9,9 +9,11 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from rich.markup import escape
+
 from acquisition.config import load_config
 from acquisition.exitcodes import EXIT_ABORTED, EXIT_INTERRUPTED, EXIT_OK, console
-from acquisition.progress import make_progress
+from acquisition.progress import make_progress, plural
 from acquisition.quality import quality_plan_for
 from acquisition.session import SessionRuntime, run_session
 
@@ -47,7 +49,8 @@ def run(args: argparse.Namespace) -> int:
         config = config.model_copy(update={"quality": config.quality.model_copy(
             update={"enabled": args.quality})})
     progress = make_progress()
-    console.print(f"session [bold]{config.session.name}[/]: {len(config.poses())} poses; "
+    console.print(f"session [bold]{config.session.name}[/]: "
+                  f"{plural(len(config.poses()), 'pose')}; "
                   f"connecting {config.arm.type} arm, {config.camera.type} camera"
                   + (f", {config.sync.type} sync box" if config.sync.type != "none" else "")
                   + (" (resuming " + str(args.resume) + ")" if args.resume else "") + " ...")
@@ -61,12 +64,18 @@ def run(args: argparse.Namespace) -> int:
         progress.stop()
     r = outcome.result
     console.print(f"session file: [bold]{outcome.path}[/]  "
-                  f"({len(r.captured)} poses captured this run; open it in Foxglove, or "
-                  f"`rlff-capture info {outcome.path}`)")
+                  f"({plural(len(r.captured), 'pose')} captured this run; open it in "
+                  f"Foxglove, or `rlff-capture info {outcome.path}`)")
     if r.ok:
-        console.print(f"[green]{r.status}[/]: {r.message or 'all poses captured'}")
+        console.print(f"[green]{r.status}[/]: {escape(r.message or 'all poses captured')}")
         return EXIT_OK
     verb = "interrupted" if r.status == "interrupted" else "aborted"
-    console.print(f"[red]session {verb}[/]: {r.message}\n"
-                  f"Resume with: rlff-capture run {args.config} --resume {outcome.path}")
+    console.print(f"[red]session {verb}[/]: {escape(' '.join(r.message.split()))}")
+    if outcome.closed_ok:
+        console.print(f"Resume with: rlff-capture run {args.config} --resume {outcome.path}")
+    else:
+        recovered = outcome.path.with_name(outcome.path.stem + ".recovered.mcap")
+        console.print(f"The file could not be closed (disk full?). Free space, then: "
+                      f"rlff-capture recover {outcome.path} && rlff-capture run {args.config} "
+                      f"--resume {recovered}")
     return EXIT_INTERRUPTED if r.status == "interrupted" else EXIT_ABORTED

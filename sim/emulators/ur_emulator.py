@@ -313,7 +313,8 @@ def _alive(pid: int) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """CLI: ``rlff-capture emulate ur --host 127.0.0.N``; serves until Ctrl-C / SIGTERM."""
+    """CLI: ``rlff-capture emulate ur --host 127.0.0.N``; serves until Ctrl-C (exit 130) or
+    SIGTERM (exit 0)."""
     parser = argparse.ArgumentParser(prog="rlff-capture emulate ur",
                                      description="Emulated UR controller for ur_rtde.")
     parser.add_argument("--host", default="127.0.0.2", help="loopback address to bind")
@@ -343,15 +344,16 @@ def main(argv: list[str] | None = None) -> int:
     print(f"UR emulator listening on {args.host}: RTDE {RTDE_PORT}, script {SCRIPT_PORT}, "
           f"dashboard {DASHBOARD_PORT}" + (f", control {args.control_port}"
                                            if args.control_port else ""), flush=True)
+    interrupted = False
     try:
         while not stop.wait(0.1):
             if args.parent_pid is not None and not _alive(args.parent_pid):
                 break
     except KeyboardInterrupt:
-        pass
+        interrupted = True  # Ctrl-C: the shell convention is exit status 130
     finally:
         emulator.stop()
-    return 0
+    return 130 if interrupted else 0
 
 
 if __name__ == "__main__":
