@@ -140,7 +140,8 @@ def hostile_toc(draw: st.DrawFn) -> Any:
 
 def _check_frame_info(info: FrameInfo) -> None:
     assert 0 < info.width_px <= 100_000 and 0 < info.height_px <= 100_000
-    assert info.bits_per_pixel in (8, 10, 12, 14, 16)
+    assert 8 <= info.bits_per_pixel <= 16
+    assert all(0 <= info.black[k] < info.white[k] for k in info.black)
     assert info.endianness in ("little", "big")
     for v in (*info.black.values(), *info.white.values(), info.pixel_pitch_m):
         assert math.isfinite(v)

@@ -173,6 +173,8 @@ def parse_frame_metadata(obj: dict[str, Any] | str | bytes | Path) -> FrameInfo:
     for name, table in (("black", black), ("white", white)):
         levels[name] = {k: _num(_need(table, k), f"image.pixelFormat.{name}.{k}", 0, 2.0**32)
                         for k in _MOSAIC_KEYS}
+    bits = int(_num(_need(packing, "bitsPerPixel"), "image.pixelPacking.bitsPerPixel", 8, 16,
+                    True))
     for k in _MOSAIC_KEYS:
         if levels["white"][k] <= levels["black"][k]:
             raise MetadataError(f"frame metadata white level {levels['white'][k]:g} of {k} is "
@@ -202,8 +204,7 @@ def parse_frame_metadata(obj: dict[str, Any] | str | bytes | Path) -> FrameInfo:
     return FrameInfo(
         width_px=int(_num(_need(image, "width"), "image.width", 1, 100_000, True)),
         height_px=int(_num(_need(image, "height"), "image.height", 1, 100_000, True)),
-        bits_per_pixel=int(_num(_need(packing, "bitsPerPixel"),
-                                "image.pixelPacking.bitsPerPixel", 1, 32, True)),
+        bits_per_pixel=bits,
         endianness=endianness, black=levels["black"], white=levels["white"],
         upper_left_pixel=upper_left,
         pixel_pitch_m=_num(_need(sensor, "pixelPitch"), "devices.sensor.pixelPitch",
