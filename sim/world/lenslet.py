@@ -34,10 +34,11 @@ _CFA = np.array([[1, 0], [2, 1]])  # GRBG: channel index (R=0, G=1, B=2) at (row
 class LensletSettings(StrictModel):
     """Simulated Illum sensor + microlens array (defaults: ~1/6 of the Illum's linear size)."""
 
-    width_px: int = Field(1288, ge=64, description="sensor columns (Illum 7728)")
-    height_px: int = Field(896, ge=64, description="sensor rows (Illum 5368)")
-    pixel_pitch_m: float = Field(1.4e-6, gt=0)
-    lens_pitch_m: float = Field(2.0e-5, gt=0, description="lenslet pitch (Illum 20 um)")
+    width_px: int = Field(1288, ge=64, le=16_384, description="sensor columns (Illum 7728)")
+    height_px: int = Field(896, ge=64, le=16_384, description="sensor rows (Illum 5368)")
+    pixel_pitch_m: float = Field(1.4e-6, ge=1e-7, le=1e-4)
+    lens_pitch_m: float = Field(2.0e-5, ge=1e-6, le=1e-3,
+                                description="lenslet pitch (Illum 20 um)")
     rotation_rad: float = Field(-5.5e-4, ge=-0.05, le=0.05, description="grid rotation")
     offset_px: tuple[float, float] = Field(
         (-7.98, -0.73), description="a lenslet centre relative to the sensor centre (x, y) px")

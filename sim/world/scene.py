@@ -208,8 +208,10 @@ class SimCameraModel(StrictModel):
     (u, v)/D = pitch (k - kc, l - lc) with pitch = 2 tan(fov_x / 2) / K.
     """
 
-    n_views: tuple[int, int] = Field((9, 9), description="(J, I) view rows, columns")
-    n_pixels: tuple[int, int] = Field((96, 128), description="(L, K) pixel rows, columns")
+    n_views: tuple[Annotated[int, Field(ge=1, le=64)], Annotated[int, Field(ge=1, le=64)]] = \
+        Field((9, 9), description="(J, I) view rows, columns")
+    n_pixels: tuple[Annotated[int, Field(ge=1, le=8192)], Annotated[int, Field(ge=1, le=8192)]] \
+        = Field((96, 128), description="(L, K) pixel rows, columns")
     fov_x_deg: float = Field(40.0, gt=1, lt=150)
     baseline_m: float = Field(1.0e-3, gt=0, le=0.1, description="spacing of adjacent views")
     plane_separation_m: float = Field(1.0, gt=0, description="D of the two-plane rays")
@@ -240,10 +242,11 @@ class SceneSettings(StrictModel):
 
     seed: int = 7
     background_rgb: Vec3 = Field((0.08, 0.08, 0.1), description="radiance of rays that miss")
-    planes: list[PlaneSettings] = Field(default_factory=lambda: [PlaneSettings()])
-    lambertian_objects: list[LambertianSettings] = Field(default_factory=list)
+    planes: list[PlaneSettings] = Field(default_factory=lambda: [PlaneSettings()],
+                                        max_length=64)
+    lambertian_objects: list[LambertianSettings] = Field(default_factory=list, max_length=64)
     refractive_objects: list[RefractiveSettings] = Field(
-        default_factory=lambda: [ToricLensSettings()])
+        default_factory=lambda: [ToricLensSettings()], max_length=64)
     camera: SimCameraModel = Field(default_factory=SimCameraModel)
     nominal_camera: PoseSpec = Field(
         default_factory=lambda: PoseSpec(xyz_m=(0.4, 0.0, 0.6), rotvec_rad=(math.pi, 0.0, 0.0)),
