@@ -60,8 +60,16 @@ def mutated(draw: st.DrawFn) -> dict[str, Any]:
         path = draw(st.sampled_from(PATHS + EXTRA_KEYS))
         cur: Any = cfg
         for p in path[:-1]:
-            cur = cur.setdefault(p, {}) if isinstance(cur, dict) else cur[p]
-        cur[path[-1]] = draw(HOSTILE)
+            if isinstance(cur, dict):
+                cur = cur.setdefault(p, {})
+            elif isinstance(cur, list) and isinstance(p, int) and p < len(cur):
+                cur = cur[p]
+            else:  # an earlier mutation replaced this branch by a scalar
+                cur = None
+                break
+        if isinstance(cur, dict) or (isinstance(cur, list) and isinstance(path[-1], int)
+                                     and path[-1] < len(cur)):
+            cur[path[-1]] = draw(HOSTILE)
     return cfg
 
 

@@ -131,11 +131,17 @@ def fit_clock(box_us: np.ndarray, host_ns: np.ndarray, rtt_ns: np.ndarray,
     resid = y - (intercept + slope * x)
     fit = ClockFit(b0, h0 + round(intercept), float(slope),
                    float(np.sqrt(np.mean(resid**2))), int(len(x)))
+    # a short fit (a few pings over 0.1 s) has a large slope uncertainty: only a drift beyond
+    # the limit by more than 6 standard errors is a broken box, not jitter
+    spread = float(np.sum((x - x.mean()) ** 2)) if len(x) > 2 else 0.0
+    se_ppm = (float(np.sqrt(np.sum(resid**2) / (len(x) - 2) / spread)) / 1000.0 * 1e6
+              if spread > 0 else 0.0)
     if not (np.isfinite(fit.slope_ns_per_us) and fit.slope_ns_per_us > 0
-            and abs(fit.drift_ppm) <= max_drift_ppm):
+            and abs(fit.drift_ppm) - 6 * se_ppm <= max_drift_ppm):
         raise SyncBoxError(f"sync box clock fit is not physical: drift {fit.drift_ppm:.4g} ppm "
-                           f"(limit +-{max_drift_ppm:g} ppm); the box clock is broken or its "
-                           "replies are garbage")
+                           f"(+-{se_ppm:.0f} ppm; limit sync.max_drift_ppm = {max_drift_ppm:g}); the box "
+                           "clock is broken or its replies are garbage (a board clocked by a "
+                           "ceramic resonator can need up to 6000)")
     if not fit.residual_rms_ns <= max_residual_ns:
         raise SyncBoxError(f"sync box clock fit residual {fit.residual_rms_ns / 1e3:.0f} us rms "
                            f"exceeds the jitter budget {max_residual_ns / 1e3:.0f} us; the "
