@@ -139,9 +139,9 @@ def fit_clock(box_us: np.ndarray, host_ns: np.ndarray, rtt_ns: np.ndarray,
     if not (np.isfinite(fit.slope_ns_per_us) and fit.slope_ns_per_us > 0
             and abs(fit.drift_ppm) - 6 * se_ppm <= max_drift_ppm):
         raise SyncBoxError(f"sync box clock fit is not physical: drift {fit.drift_ppm:.4g} ppm "
-                           f"(+-{se_ppm:.0f} ppm; limit sync.max_drift_ppm = {max_drift_ppm:g}); the box "
-                           "clock is broken or its replies are garbage (a board clocked by a "
-                           "ceramic resonator can need up to 6000)")
+                           f"(+-{se_ppm:.0f} ppm; limit sync.max_drift_ppm = "
+                           f"{max_drift_ppm:g}); the box clock is broken or its replies are "
+                           "garbage (a board clocked by a ceramic resonator can need 6000)")
     if not fit.residual_rms_ns <= max_residual_ns:
         raise SyncBoxError(f"sync box clock fit residual {fit.residual_rms_ns / 1e3:.0f} us rms "
                            f"exceeds the jitter budget {max_residual_ns / 1e3:.0f} us; the "
