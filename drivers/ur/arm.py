@@ -54,6 +54,7 @@ class URArm(Arm):
         self._control: Any = None
         self._receive: Any = None
         self._dashboard: Any = None
+        self._process: Any = None  # the supervised ur_rtde child (isolate_sdk)
         self._last_timestamp = -1.0
         self._last_change_ns = 0
         self.reconnects = 0  #: reconnections since connect() (for logs and tests)
@@ -98,21 +99,33 @@ class URArm(Arm):
             self._reconnect(str(exc))
         self._connected = True
 
-    def _open(self) -> None:
+    def _constructors(self) -> tuple[Callable[..., Any], Callable[..., Any], Callable[..., Any]]:
+        """Dashboard, receive and control constructors: ur_rtde's own, or proxies to a fresh
+        supervised child process (``isolate_sdk``), so a crash in ur_rtde is a lost
+        connection here, not a dead session."""
+        if self.settings.isolate_sdk:
+            from drivers.ur.sdk_process import SdkProcess
+
+            proc = self._process = SdkProcess()
+            return (lambda *a: proc.new("dashboard", "dashboard", *a),
+                    lambda *a: proc.new("receive", "receive", *a),
+                    lambda *a: proc.new("control", "control", *a))
         import dashboard_client
         import rtde_control
         import rtde_receive
 
+        return (dashboard_client.DashboardClient, rtde_receive.RTDEReceiveInterface,
+                rtde_control.RTDEControlInterface)
+
+    def _open(self) -> None:
         host, hz = self.settings.host, float(self.settings.rtde_frequency_hz)
         try:
-            self._dashboard = self._sdk("dashboard connect", dashboard_client.DashboardClient,
-                                        host, 29999, False)
+            new_dashboard, new_receive, new_control = self._constructors()
+            self._dashboard = self._sdk("dashboard connect", new_dashboard, host, 29999, False)
             self._sdk("dashboard connect", self._dashboard.connect)
-            self._receive = self._sdk("RTDE receive connect",
-                                      rtde_receive.RTDEReceiveInterface, host, hz,
+            self._receive = self._sdk("RTDE receive connect", new_receive, host, hz,
                                       RTDE_VARIABLES)
-            self._control = self._sdk("RTDE control connect",
-                                      rtde_control.RTDEControlInterface, host, hz)
+            self._control = self._sdk("RTDE control connect", new_control, host, hz)
             if not self._sdk("setTcp", self._control.setTcp, self.tool_offset.to_ur()):
                 raise ArmFault(f"the controller at {host} refused setTcp"
                                f"({self.tool_offset.to_ur()}); is it protective-stopped?")
@@ -161,6 +174,9 @@ class URArm(Arm):
         if dashboard is not None:
             with contextlib.suppress(ArmError):
                 self._sdk("disconnect", dashboard.disconnect)
+        process, self._process = self._process, None
+        if process is not None:
+            process.close()
 
     def _reconnect(self, reason: str) -> None:
         """Rebuild every interface, ``reconnect_attempts`` tries ``reconnect_delay_s`` apart.

@@ -41,6 +41,9 @@ class URArmSettings(ArmSettings):
                                  "advanced for this long counts as a lost connection")
     position_tolerance_m: float = Field(0.002, gt=0, le=0.1, description="target reached within")
     angle_tolerance_rad: float = Field(0.005, gt=0, le=0.5)
+    isolate_sdk: bool = Field(False, description="run ur_rtde in a supervised child process: "
+                              "a crash there becomes a lost connection (reconnect or abort), "
+                              "not a dead session")
 
     @model_validator(mode="after")
     def _joint_limits(self) -> URArmSettings:
