@@ -126,8 +126,10 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
     """Run (or resume) a session; blocks until it ends. Returns the file and the result.
 
     Raises ResumeError / SessionFileError for a bad ``runtime.resume`` file, DriverError when
-    the hardware cannot be connected, ConfigError when the quality check has no calibration —
-    all before anything moves or any file is created.
+    the hardware cannot be connected, ConfigError when the quality check has no calibration or
+    the output folder is a file, StorageError when the disk cannot take the file (then no file
+    is left behind) — all before anything moves. Resuming a session that already holds every
+    pose returns a ``complete`` result at once and writes nothing.
     """
     rt = runtime or SessionRuntime()
     clock, resume, out_dir = rt.clock, rt.resume, rt.out_dir
