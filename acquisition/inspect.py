@@ -27,6 +27,11 @@ class IntegrityReport:
     read_error: str = ""
 
     @property
+    def n_captures(self) -> int:
+        """Good captures in the file (0 for a session that crashed before its first)."""
+        return len(self.contents.good_captures) if self.contents is not None else 0
+
+    @property
     def sha256_ok(self) -> dict[str, bool]:
         return {n: a.ok for n, a in self.file.attachments.items()}
 
@@ -144,7 +149,9 @@ def _print_problems(report: IntegrityReport, console: Console) -> None:
     for w in report.file.warnings:
         console.print(f"  [yellow]note[/]: {w}")
     if report.ok:
-        console.print("[green]integrity: all captures verified")
+        n = report.n_captures
+        console.print("[yellow]integrity: nothing to verify (0 captures)" if n == 0 else
+                      f"[green]integrity: all {n} captures verified")
         return
     console.print("[red]integrity: PROBLEMS found[/]")
     for p in report.problems:
