@@ -13,7 +13,13 @@ from pydantic import BaseModel
 from pydantic_core import PydanticUndefined
 
 import acquisition.backends  # noqa: F401  (registers every backend)
-from acquisition.config import CaptureSection, EmulateSection, QualitySection, SessionSection
+from acquisition.config import (
+    CaptureSection,
+    EmulateSection,
+    LiveSection,
+    QualitySection,
+    SessionSection,
+)
 from acquisition.trajectory import TrajectorySpec
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES
 from drivers.settings import ExposureSettings
@@ -51,6 +57,7 @@ def reference() -> str:
         name = cls.model_fields["type"].annotation.__args__[0]  # type: ignore[union-attr]
         parts.append(_table(f"trajectory (type: {name})", cls))
     parts.append(_table("quality", QualitySection))
+    parts.append(_table("live", LiveSection))
     parts.append(_table("emulate", EmulateSection))
     return "\n".join(parts)
 
