@@ -20,6 +20,7 @@ import acquisition.backends  # noqa: F401  (registers every backend)
 from acquisition.trajectory import TrajectorySpec
 from drivers.registry import ARMS, CAMERAS, SYNC_BOXES, Registry
 from drivers.settings import ArmSettings, CameraSettings, StrictModel, SyncSettings
+from rlff.calib.result import CalibrationFileError, CalibrationResult
 from rlff.geometry import Pose
 from sim.world.scene import SceneSettings
 
@@ -141,6 +142,11 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
         base = source.parent if source else Path.cwd()
         f = Path(traj["file"])
         raw["trajectory"] = {**traj, "file": str(f if f.is_absolute() else base / f)}
+    cam = raw.get("camera")
+    if isinstance(cam, dict) and isinstance(cam.get("calibration"), str):
+        base = source.parent if source else Path.cwd()
+        f = Path(cam["calibration"])
+        raw["camera"] = {**cam, "calibration": str(f if f.is_absolute() else base / f)}
     _reject_renamed_keys(raw, where)
     sections = {
         "arm": (ARMS, ArmSettings),
@@ -157,7 +163,20 @@ def parse_config(raw: dict[str, Any], source: Path | None = None) -> SessionConf
     except ValidationError as e:
         raise ConfigError(where + _describe(e)) from None
     _check_poses(config, where)
+    _check_camera_calibration(config, where)
     return config
+
+
+def _check_camera_calibration(config: SessionConfig, where: str) -> None:
+    """``camera.calibration`` must be a readable calibration.json (before anything connects)."""
+    path = config.camera.calibration
+    if path is None:
+        return
+    try:
+        CalibrationResult.read(path)
+    except (OSError, CalibrationFileError) as e:
+        reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+        raise ConfigError(f"{where}camera.calibration = {str(path)!r}: {reason}") from None
 
 
 RENAMED_KEYS = {

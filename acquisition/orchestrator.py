@@ -24,6 +24,7 @@ from drivers.errors import (
     CardFull,
     DriverError,
 )
+from rlff.calib.result import CalibrationResult
 from rlff.geometry import Pose
 
 
@@ -56,7 +57,8 @@ class QualityPlan(Protocol):
 
     def calibration(self, from_camera: bytes | None) -> bytes: ...
 
-    def start(self, calibration_tar: bytes, recorder: SessionRecorder) -> QualityHook: ...
+    def start(self, calibration_tar: bytes, recorder: SessionRecorder, *,
+              camera_calibration: CalibrationResult | None = None) -> QualityHook: ...
 
 
 @dataclass(frozen=True)

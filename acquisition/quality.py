@@ -31,6 +31,7 @@ from acquisition.orchestrator import ProgressSink, QualityAction
 from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
 from acquisition.recorder import SessionRecorder
 from drivers.base import ArmState, CapturedFile
+from rlff.calib.result import CalibrationResult
 from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
 from rlff.sfm import IncrementalSfM, SfmOptions
@@ -119,12 +120,13 @@ class QualityChecker:
 
     def __init__(self, q: QualitySection, calibration_tar: bytes,
                  recorder: SessionRecorder | None = None,
-                 progress: ProgressSink | None = None) -> None:
+                 progress: ProgressSink | None = None,
+                 camera_calibration: CalibrationResult | None = None) -> None:
         self.q, self.recorder, self.progress = q, recorder, progress
         self.verdicts: list[Verdict] = []
         self._pool = ProcessPoolExecutor(
             q.workers, mp_context=multiprocessing.get_context("spawn"),
-            initializer=init_worker, initargs=(calibration_tar,))
+            initializer=init_worker, initargs=(calibration_tar, camera_calibration))
         self._todo: queue.Queue[tuple[Future[CaptureAnalysis], Pose, float] | None] = \
             queue.Queue()
         self._done: queue.Queue[Verdict | BaseException] = queue.Queue()
@@ -310,9 +312,12 @@ class QualityPlan:
                           "archive and quality.calibration_archive is not set; set it to "
                           "the camera's caldata tar, or set quality.enabled: false")
 
-    def start(self, calibration_tar: bytes, recorder: SessionRecorder) -> QualityChecker:
-        """Start the worker processes and the SfM thread; returns the orchestrator's hook."""
-        return QualityChecker(self.q, calibration_tar, recorder, self.progress)
+    def start(self, calibration_tar: bytes, recorder: SessionRecorder, *,
+              camera_calibration: CalibrationResult | None = None) -> QualityChecker:
+        """Start the worker processes and the SfM thread; returns the orchestrator's hook.
+        ``camera_calibration``: decode with its H and undistortion."""
+        return QualityChecker(self.q, calibration_tar, recorder, self.progress,
+                              camera_calibration)
 
 
 def quality_plan_for(config: SessionConfig, progress: ProgressSink | None = None

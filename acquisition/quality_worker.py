@@ -19,12 +19,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.calib.result import CalibrationResult
 from rlff.features import RLFFSet
 from rlff.lytro.calibration import CalibrationStore
 from rlff.sfm.features import FrameFeatures
 
 _STORE: CalibrationStore | None = None
 _STORE_SHA: str | None = None
+_CAMERA_CALIBRATION: CalibrationResult | None = None
 _BUFFER: np.ndarray | None = None
 
 
@@ -79,9 +81,12 @@ class CaptureAnalysis:
         return self.n_refracted / self.n_rlff if self.n_rlff else float("nan")
 
 
-def init_worker(calibration_tar: bytes | None) -> None:
-    """Process-pool initializer: remember the camera's calibration archive (caldata tar)."""
-    global _STORE, _STORE_SHA
+def init_worker(calibration_tar: bytes | None,
+                camera_calibration: CalibrationResult | None = None) -> None:
+    """Process-pool initializer: remember the camera's calibration archive (caldata tar) and
+    the geometric camera calibration to decode with (``camera.calibration``, if any)."""
+    global _STORE, _STORE_SHA, _CAMERA_CALIBRATION
+    _CAMERA_CALIBRATION = camera_calibration
     if calibration_tar is None:
         _STORE, _STORE_SHA = None, None
         return
@@ -111,7 +116,8 @@ def analyse_capture(job: AnalysisJob, keep_rlff: bool = False) -> CaptureAnalysi
             "(calibration/caldata.tar) and quality.calibration_archive is not set")
     settings = AnalysisSettings((job.method,), job.rlff_mode, job.refracted)
     # the download's SHA-1s were checked by the driver and the bytes are unchanged since
-    r = analyse_lfr(job.lfr, _STORE, settings, verify=False, buffer=_output_buffer)
+    r = analyse_lfr(job.lfr, _STORE, settings, verify=False, buffer=_output_buffer,
+                    calibration=_CAMERA_CALIBRATION)
     features = r.features.get(job.method)
     return CaptureAnalysis(
         job.pose_index, job.attempt, job.role, n_rlff=r.n_rlff, n_refracted=r.n_refracted,

@@ -20,6 +20,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from acquisition.camera_calibration import recorded_camera_pose, session_calibration  # noqa: E402
 from rlff import session_format as sf  # noqa: E402
 from rlff.analysis import AnalysisSettings, analyse_lfr  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
@@ -95,16 +96,17 @@ def check_session(path: str | Path, methods: tuple[str, ...] = METHODS, rlff_mod
         raise CheckError(f"{path} has no {sf.CALIBRATION_ATTACHMENT}; cannot decode")
     store = CalibrationStore(s.attachment(sf.CALIBRATION_ATTACHMENT))
     settings = AnalysisSettings(tuple(methods), rlff_mode, refracted)
+    camera_cal = session_calibration(s)  # camera.calibration, when the session recorded one
     analyses, arm = [], []
     warnings: list[str] = []
     for c in captures:
-        a = analyse_lfr(s.attachment(c.attachment), store, settings)
+        a = analyse_lfr(s.attachment(c.attachment), store, settings, calibration=camera_cal)
         if a.error:
             warnings.append(f"pose {c.pose_index} attempt {c.attempt}: {a.error}")
         if a.error.startswith("cannot decode"):
             continue
         analyses.append(a)
-        arm.append(c.measured_pose)
+        arm.append(recorded_camera_pose(c, camera_cal))
     refr = [a.refracted_fraction for a in analyses]
     results = []
     for method in methods:

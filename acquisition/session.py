@@ -17,6 +17,12 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Any
 
+from acquisition.camera_calibration import (
+    config_calibration,
+    resume_calibration_problem,
+    session_calibration,
+    start_quality,
+)
 from acquisition.config import SessionConfig
 from acquisition.hardware import build_hardware
 from acquisition.orchestrator import Orchestrator, ProgressSink, QualityPlan, SessionResult
@@ -119,6 +125,12 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
         check_resumable(config, previous)
     skip = frozenset(previous.captured_pose_indices()) if previous else frozenset()
     attempts = previous.attempts_used() if previous else {}
+    camera_cal = config_calibration(config)
+    if camera_cal is not None and previous is not None and \
+            (problem := resume_calibration_problem(camera_cal[0], previous)):
+        raise ResumeError(problem)
+    recorded_cal = camera_cal[1] if camera_cal else \
+        (session_calibration(previous) if previous is not None else None)
     arm, camera, sync = build_hardware(config, clock)
     with contextlib.ExitStack() as hw:
         # Connect everything before creating the file: a camera that is not there costs no
@@ -145,9 +157,13 @@ def run_session(config: SessionConfig, *, runtime: SessionRuntime | None = None
                     previous is None or sf.CALIBRATION_ATTACHMENT not in previous.attachment_names):
                 recorder.attach(sf.CALIBRATION_ATTACHMENT, sf.CALIBRATION_MEDIA_TYPE,
                                 calibration)
+            if camera_cal is not None and (previous is None or sf.CAMERA_CALIBRATION_ATTACHMENT
+                                           not in previous.attachment_names):
+                recorder.attach(sf.CAMERA_CALIBRATION_ATTACHMENT,
+                                sf.CAMERA_CALIBRATION_MEDIA_TYPE, camera_cal[0])
             recorder.checkpoint()
-            quality = rt.quality.start(quality_tar, recorder) \
-                if rt.quality and quality_tar is not None else None
+            quality = start_quality(rt.quality, quality_tar, recorder, recorded_cal,
+                                    arm.tool_offset)
             orchestrator = Orchestrator(arm, camera, sync, recorder, clock, config.capture,
                                         rt.progress, quality, rt.operator)
             try:

@@ -7,6 +7,7 @@ the offending field. Backends register their settings class with their ``type``
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Literal
 
 import numpy as np
@@ -117,6 +118,10 @@ class CameraSettings(StrictModel):
     type: str
     exposure: ExposureSettings = Field(default_factory=ExposureSettings)
     capture_timeout_s: float = Field(10.0, gt=0)
+    calibration: Path | None = Field(
+        None, description="calibration.json from `rlff-capture calibrate` (relative to the "
+        "config file): its H, distortion and camera-in-flange are used by decode, check and "
+        "the quality check; recorded in the session")
 
 
 class SyncSettings(StrictModel):

@@ -15,6 +15,8 @@ import cv2
 import numpy as np
 
 from rlff.calib import check_h
+from rlff.calib.apply import apply_calibration
+from rlff.calib.result import CalibrationResult
 from rlff.features import RLFFSet, extract_rlff
 from rlff.lytro.calibration import CalibrationStore
 from rlff.lytro.container import read_lfr
@@ -78,12 +80,17 @@ def sharpness(image: np.ndarray) -> float:
 
 def analyse_lfr(lfr: bytes, store: CalibrationStore, settings: AnalysisSettings, *,
                 verify: bool = True,
-                buffer: Callable[[tuple[int, ...]], np.ndarray] | None = None) -> FrameAnalysis:
+                buffer: Callable[[tuple[int, ...]], np.ndarray] | None = None,
+                calibration: CalibrationResult | None = None) -> FrameAnalysis:
     """Decode, measure and extract features of one capture. Blocks ~0.1-3 s (full size).
 
     ``verify`` checks the container's SHA-1s first (skip it only for bytes already verified);
     ``buffer(shape)`` may return a float32 array of the decoded shape to decode into (a
     caller that analyses many captures reuses one).
+    ``calibration`` (a ``calibration.json`` from ``rlff-capture calibrate``): after decoding,
+    the light field gets its H with the lens distortion removed
+    (:func:`rlff.calib.apply.apply_calibration`; +~0.1 s per view row); None keeps the
+    metadata H.
     Decoding and extraction problems (a damaged file, no matching white image, a degenerate
     fit) are reported in ``error``, never raised, so one bad capture does not end a run.
     """
@@ -94,6 +101,8 @@ def analyse_lfr(lfr: bytes, store: CalibrationStore, settings: AnalysisSettings,
         result.saturated_fraction = saturated_fraction(raw, info.white_level)
         cal = store.for_frame(info)
         lf = decode_raw(raw, info, cal, out=buffer(output_shape(cal)) if buffer else None)
+        if calibration is not None:
+            lf = apply_calibration(lf, calibration)
     except (ValueError, KeyError) as e:  # LfrFormatError, DecodeError, calibration errors
         result.error = f"cannot decode: {type(e).__name__}: {e}"
         result.decode_s = time.perf_counter() - t0

@@ -20,7 +20,9 @@ topic                  schema                      what
 
 Attachments: each good capture's LFR bytes, bit-exact, named
 ``captures/pose_NNNN_attempt_M.LFR`` (media type ``application/x-lytro-lfr``); the camera's
-calibration as ``calibration/caldata.tar``. Metadata: ``rlff.session`` (config YAML, software
+calibration as ``calibration/caldata.tar``; the geometric camera calibration the session used
+(``camera.calibration``, a ``calibration.json`` from ``rlff-capture calibrate``) as
+``calibration/camera_calibration.json``. Metadata: ``rlff.session`` (config YAML, software
 version, git revision, trajectory fingerprint) and ``rlff.camera``.
 """
 
@@ -38,6 +40,8 @@ from rlff.geometry import Pose
 LFR_MEDIA_TYPE = "application/x-lytro-lfr"
 CALIBRATION_MEDIA_TYPE = "application/x-tar"
 CALIBRATION_ATTACHMENT = "calibration/caldata.tar"
+CAMERA_CALIBRATION_ATTACHMENT = "calibration/camera_calibration.json"
+CAMERA_CALIBRATION_MEDIA_TYPE = "application/json"
 SESSION_METADATA = "rlff.session"
 CAMERA_METADATA = "rlff.camera"
 BASE_FRAME = "base"

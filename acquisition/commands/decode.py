@@ -89,6 +89,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p.add_argument("--camera-calibration", type=Path,
                    help="calibration.json from `rlff-capture calibrate`: write light fields "
                    "with its H and its distortion removed")
+    p.add_argument("--metadata-h", action="store_true",
+                   help="ignore the camera calibration a session recorded: keep the H of "
+                   "the frame metadata, no undistortion")
     p.add_argument("--no-h-check", action="store_true",
                    help="do not check H against the first decoded light field's features")
     return p
@@ -115,7 +118,8 @@ def run(args: argparse.Namespace) -> int:
         summary = decode_session(src, out_dir, args.calibration, views=args.views,
                                  eslf=args.eslf, overwrite=args.overwrite,
                                  compress=args.compress, h_check=h_check,
-                                 camera_calibration=camcal)
+                                 camera_calibration=camcal,
+                                 recorded_calibration=not getattr(args, "metadata_h", False))
     else:
         summary = decode_file(src, out_dir, args.calibration, views=args.views, eslf=args.eslf,
                               overwrite=args.overwrite, compress=args.compress,
@@ -222,15 +226,22 @@ def write_pngs(lf, stem: Path, views: bool, eslf: bool) -> list[Path]:
 def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *,
                    views: bool = False, eslf: bool = False, overwrite: bool = False,
                    compress: bool = False, h_check: bool = False,
-                   camera_calibration=None) -> DecodeSummary:
+                   camera_calibration=None, recorded_calibration: bool = True
+                   ) -> DecodeSummary:
     """Decode every good capture of a session MCAP (one ``.npz`` per capture, see module
     docstring), streaming the attachments once; ``h_check`` checks H against the first
-    capture decoded with each H (warnings in ``h_warnings``). Raises MissingCalibration when
+    capture decoded with each H (warnings in ``h_warnings``). Without ``camera_calibration``
+    the session's recorded one (``camera.calibration``) is used unless
+    ``recorded_calibration`` is False (metadata H). Raises MissingCalibration when
     the session has no calibration and ``calibration`` is None; SessionFileError for
     unreadable files."""
     from rlff.session_format import CALIBRATION_ATTACHMENT, read_session
 
     contents = read_session(path)
+    if camera_calibration is None and recorded_calibration:
+        from acquisition.camera_calibration import session_calibration
+
+        camera_calibration = session_calibration(contents)
     wanted = {c.attachment: c for c in contents.good_captures if c.attachment}
     summary = DecodeSummary()
     summary.missing = sorted(a for a in wanted if a not in contents.attachment_names)

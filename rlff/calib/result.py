@@ -62,16 +62,25 @@ class CalibrationResult:
     @staticmethod
     def read(path: str | Path) -> CalibrationResult:
         """Read a ``calibration.json``; raises FileNotFoundError or CalibrationFileError."""
+        return CalibrationResult.from_json(Path(path).read_bytes(), source=str(path))
+
+    @staticmethod
+    def from_json(text: str | bytes, source: str = "calibration") -> CalibrationResult:
+        """Parse the text of a ``calibration.json`` (e.g. a session's attachment); raises
+        CalibrationFileError naming ``source``."""
+        path = source
         try:
-            d = json.loads(Path(path).read_text(encoding="utf-8"))
-        except json.JSONDecodeError as e:
+            d = json.loads(text)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise CalibrationFileError(f"{path}: not JSON ({e})") from None
+        if not isinstance(d, dict):
+            raise CalibrationFileError(f"{path}: not a calibration (top level is not an object)")
         if d.get("format") != FORMAT:
             raise CalibrationFileError(f"{path}: format {d.get('format')!r}, expected {FORMAT}")
         try:
             cif = d["camera_in_flange"]
             pose = None if cif is None else Pose.from_ur([*cif["t_m"], *cif["rotvec_rad"]])
-            return CalibrationResult(
+            result = CalibrationResult(
                 H=np.asarray(d["H"], float), D_m=float(d["D_m"]),
                 distortion=np.asarray(d["distortion"], float), camera_in_flange=pose,
                 rms_ray_error_mm=float(d["rms_ray_error_mm"]),
@@ -81,5 +90,11 @@ class CalibrationResult:
                 camera=dict(d.get("camera", {})), board=dict(d.get("board", {})),
                 session=str(d.get("session", "")), created_utc=str(d.get("created_utc", "")),
                 hand_eye_rms_mm=d.get("hand_eye_rms_mm"))
+            if result.H.shape != (5, 5) or not np.all(np.isfinite(result.H)):
+                raise ValueError(f"H must be a finite 5x5 matrix, got shape {result.H.shape}")
+            k = result.distortion
+            if k.ndim != 1 or k.size < 2 or not np.all(np.isfinite(k)):
+                raise ValueError("distortion must be two finite numbers (k1, k2)")
+            return result
         except (KeyError, TypeError, ValueError) as e:
             raise CalibrationFileError(f"{path}: bad or missing field ({e})") from None
