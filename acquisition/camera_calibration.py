@@ -20,7 +20,7 @@ from acquisition.orchestrator import QualityAction, QualityHook, QualityPlan
 from acquisition.recorder import SessionRecorder
 from drivers.base import ArmState, CapturedFile
 from rlff import session_format as sf
-from rlff.calib.result import CalibrationResult
+from rlff.calib.result import CalibrationFileError, CalibrationResult
 from rlff.geometry import Pose
 
 
@@ -53,6 +53,17 @@ def describe(cal: CalibrationResult) -> str:
     return (f"session {cal.session or '?'} of {cal.created_utc or '?'}, camera "
             f"{cam.get('serial', '?')} zoom {cam.get('zoom_step', '?')} focus "
             f"{cam.get('focus_step', '?')}, RMS {cal.rms_error_px:.2f} px")
+
+
+def info_line(contents: sf.SessionContents) -> str:
+    """``info``'s line saying which camera calibration a session used."""
+    try:
+        cal = session_calibration(contents)
+    except CalibrationFileError as e:
+        return f"camera calibration: [red]unreadable[/] ({e})"
+    if cal is None:
+        return "camera calibration: none (metadata H, nominal arm.tool_offset)"
+    return f"camera calibration: {sf.CAMERA_CALIBRATION_ATTACHMENT} ({describe(cal)})"
 
 
 def camera_pose_from_tcp(tcp_pose: Pose, tool_offset: Pose, cal: CalibrationResult | None

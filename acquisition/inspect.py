@@ -8,6 +8,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from acquisition import camera_calibration
 from rlff import session_format as sf
 from rlff.lytro.container import LfrFormatError, read_lfr, sha256_hex
 
@@ -78,6 +79,7 @@ def print_info(path: str | Path, console: Console | None = None) -> IntegrityRep
                   f"{len(c.captured_pose_indices())}, missing {report.missing_poses or 'none'}; "
                   f"{len(c.good_captures)} good / {len(c.captures)} attempts; "
                   f"{c.pose_samples} pose samples; duration {duration:.1f} s")
+    console.print(camera_calibration.info_line(c))
     for e in c.events:
         if e.get("kind") not in ("start",):
             console.print(f"  event [magenta]{e.get('kind')}[/]: {e.get('message', '')}")

@@ -33,6 +33,7 @@ class Check:
     ok: bool
     detail: str
     fix: str = ""
+    warning: bool = False  # ok, but worth a look (shown as WARNING, not a problem)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:  # type: ignore[type-arg]
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     for col in ("check", "result", "detail", "how to fix"):
         table.add_column(col)
     for c in checks:
-        table.add_row(c.name, "[green]ok" if c.ok else "[red]PROBLEM", c.detail, c.fix)
+        result = "[red]PROBLEM" if not c.ok else "[yellow]WARNING" if c.warning else "[green]ok"
+        table.add_row(c.name, result, c.detail, c.fix)
     console = Console()
     if not console.is_terminal:
         console.width = max(console.width, 160)
@@ -68,6 +70,7 @@ def diagnose(config_path: Path, timeout_s: float = 2.0) -> list[Check]:
     checks += _packages(config)
     checks += _arm(config, timeout_s)
     checks += _camera(config)
+    checks += _camera_calibration(config)
     checks += _sync(config)
     checks.append(_disk(config))
     return checks
@@ -191,3 +194,31 @@ def _disk(config: SessionConfig) -> Check:
     return Check("disk space", free > need,
                  f"{free / 1e9:.1f} GB free at {probe}, session needs up to {need / 1e9:.2f} GB",
                  "" if free > need else "free space or set session.output_dir elsewhere")
+
+
+def _camera_calibration(config: SessionConfig) -> list[Check]:
+    """``camera.calibration`` against the connected camera's serial and the config's zoom /
+    focus steps (a mismatch is a warning: the file's H and camera-in-flange may not hold)."""
+    from acquisition.camera_calibration import camera_mismatches, config_calibration, describe
+    from acquisition.hardware import build_hardware
+    from drivers.clock import SystemClock
+
+    loaded = config_calibration(config)
+    if loaded is None:
+        return [Check("camera calibration", True, "none (camera.calibration not set): the "
+                      "metadata H and arm.tool_offset are used")]
+    cal = loaded[1]
+    try:
+        with build_hardware(config, SystemClock())[1] as cam:
+            serial = cam.info().serial
+    except DriverError as e:
+        return [Check("camera calibration", False, f"cannot read the camera's serial: {e}",
+                      "connect the camera (see the camera check)")]
+    exposure = config.camera.exposure
+    problems = camera_mismatches(cal, serial, exposure.zoom_step, exposure.focus_step)
+    if problems:
+        return [Check("camera calibration", True, f"{config.camera.calibration} was made "
+                      f"for another set-up: {'; '.join(problems)}", warning=True,
+                      fix="set camera.exposure zoom_step/focus_step to the calibration's, or "
+                      "calibrate again for this camera and lens setting")]
+    return [Check("camera calibration", True, f"{config.camera.calibration}: {describe(cal)}")]
