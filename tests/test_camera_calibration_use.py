@@ -1,0 +1,250 @@
+"""``camera.calibration``: validated in the config, recorded in the session, used by decode,
+the per-capture analysis (quality check, ``check``), the arm comparison (camera-in-flange),
+``doctor`` and ``info``.
+
+The calibration file here is built from the simulator's true optics (``scene.true_optics``),
+not fitted: a fit (``rlff-capture calibrate``) takes minutes, too slow for the default suite
+(its own tests are in test_cmd_calibrate.py / test_lf_calibration.py).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from acquisition.camera_calibration import (
+    CalibratedQualityHook,
+    camera_mismatches,
+    recorded_camera_pose,
+    session_calibration,
+)
+from acquisition.cli import main
+from acquisition.commands.doctor import diagnose
+from acquisition.config import ConfigError, SessionConfig, load_config, parse_config
+from acquisition.session import ResumeError, SessionRuntime, run_session
+from drivers.base import ArmState, CapturedFile
+from drivers.clock import ManualClock
+from rlff import extract_rlff
+from rlff import session_format as sf
+from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.calib.result import CalibrationResult
+from rlff.lightfield import LightField
+from rlff.lytro.calibration import CalibrationStore
+from sim.world.simworld import SimWorld
+from tests.conftest import sim_config
+
+TRUE_OPTICS = {"focus_distance_m": 0.8, "focal_scale": 1.01,
+               "principal_point_offset_px": [1.5, -1.0], "radial_k": [0.08, 0.0],
+               "camera_offset": {"xyz_m": [0.003, -0.002, 0.002], "rpy_deg": [0.6, -0.5, 0.4]}}
+
+
+def _raw(tmp_path: Path, sensor: tuple[int, int] = (256, 192), n_poses: int = 2) -> dict:
+    return sim_config(tmp_path, scene={"true_optics": TRUE_OPTICS, "refractive_objects": [],
+                                       "lenslet": {"width_px": sensor[0],
+                                                   "height_px": sensor[1]}},
+                      trajectory={"n_poses": n_poses})
+
+
+def true_calibration(config: SessionConfig, **changes) -> CalibrationResult:
+    """The calibration a perfect board fit finds: the simulator's true H, distortion and
+    camera-in-flange."""
+    world = SimWorld(config.scene)
+    to = world.settings.true_optics
+    h = world.lenslet.lightfield_H()
+    per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
+    H = h.copy()
+    H[2:4] = to.focal_scale * h[2:4]
+    H[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
+    H[2:4] -= h[0:2] * (world.D / to.focus_distance_m)
+    fields = dict(H=H, D_m=world.D, distortion=np.asarray(to.radial_k, float),
+                  camera_in_flange=config.arm.tool_offset.to_pose() @ to.camera_offset.to_pose(),
+                  rms_ray_error_mm=0.0, rms_error_px=0.0, corners_used=0,
+                  camera={"serial": "SIM0000001", "zoom_step": 0, "focus_step": 0},
+                  session="sim_truth", created_utc="2026-12-15T00:00:00Z")
+    return CalibrationResult(**{**fields, **changes})
+
+
+def _with_calibration(tmp_path: Path, raw: dict, **changes) -> tuple[dict, CalibrationResult]:
+    cal = true_calibration(parse_config(raw), **changes)
+    path = cal.write(tmp_path / "calibration.json")
+    return {**raw, "camera": {**raw["camera"], "calibration": str(path)}}, cal
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory) -> tuple[Path, dict, CalibrationResult, Path]:
+    """A 2-capture session (1024 x 768 sensor: views big enough for RLFF) recorded with
+    ``camera.calibration``."""
+    tmp = tmp_path_factory.mktemp("calibrated")
+    raw, cal = _with_calibration(tmp, _raw(tmp, (1024, 768)))
+    path = run_session(parse_config(raw),
+                       runtime=SessionRuntime(out_dir=tmp, clock=ManualClock())).path
+    return path, raw, cal, tmp
+
+
+def _plane_error_m(lf: LightField, truth_m: float) -> float:
+    r = extract_rlff(lf)
+    r = r[r.lambertian]
+    assert len(r) >= 10
+    return float(np.median(np.abs(r.pz1 - truth_m)))
+
+
+def test_session_records_the_calibration_and_info_shows_it(session, capsys) -> None:
+    path, raw, _cal, _tmp = session
+    contents = sf.read_session(path)
+    assert sf.CAMERA_CALIBRATION_ATTACHMENT in contents.attachment_names
+    assert contents.attachment(sf.CAMERA_CALIBRATION_ATTACHMENT) == \
+        Path(raw["camera"]["calibration"]).read_bytes()
+    assert main(["info", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "camera_calibration.json" in out and "sim_truth" in out
+
+
+def test_decode_uses_the_recorded_calibration_and_lowers_depth_error(session) -> None:
+    """The issue's key test: decoded with the calibration, the RLFF depths of the table are
+    far closer to the truth than with the metadata H."""
+    path, _raw_cfg, cal, tmp = session
+    assert main(["decode", str(path), "--out", str(tmp / "cal"), "--no-h-check"]) == 0
+    assert main(["decode", str(path), "--out", str(tmp / "meta"), "--no-h-check",
+                 "--metadata-h"]) == 0
+    contents = sf.read_session(path)
+    record = contents.good_captures[0]
+    stem = Path(record.attachment).stem
+    calibrated = LightField.load_npz(tmp / "cal" / f"{stem}.npz")
+    metadata = LightField.load_npz(tmp / "meta" / f"{stem}.npz")
+    assert np.allclose(calibrated.H, cal.H)
+    assert not np.allclose(metadata.H, cal.H)
+    world = SimWorld(parse_config(_raw_cfg).scene)
+    truth = world.settings.true_optics.camera_pose(record.measured_pose).translation_m[2]
+    err_cal, err_meta = _plane_error_m(calibrated, truth), _plane_error_m(metadata, truth)
+    print(f"RLFF depth error of the table: metadata H {1e3 * err_meta:.1f} mm, calibration "
+          f"{1e3 * err_cal:.1f} mm")
+    assert err_cal < 0.2 * err_meta
+
+
+def test_analysis_applies_the_calibration(session) -> None:
+    """analyse_lfr (the quality check's and check's per-capture analysis) with the session's
+    calibration gives the table's depth; without it (the default) the metadata H's."""
+    path, raw, _cal, _tmp = session
+    contents = sf.read_session(path)
+    cal = session_calibration(contents)
+    store = CalibrationStore(contents.attachment(sf.CALIBRATION_ATTACHMENT))
+    record = contents.good_captures[0]
+    lfr = contents.attachment(record.attachment)
+    settings = AnalysisSettings(("rlff-mono",))
+    truth = SimWorld(parse_config(raw).scene).settings.true_optics.camera_pose(
+        record.measured_pose).translation_m[2]
+    errs = []
+    for c in (cal, None):
+        a = analyse_lfr(lfr, store, settings, calibration=c)
+        assert not a.error
+        lam = a.rlff[a.rlff.lambertian]
+        errs.append(float(np.median(np.abs(lam.pz1 - truth))))
+    assert errs[0] < 0.2 * errs[1]
+
+
+def test_arm_comparison_uses_the_calibrated_camera_in_flange(session) -> None:
+    path, raw, cal, _tmp = session
+    config = parse_config(raw)
+    to = SimWorld(config.scene).settings.true_optics
+    record = sf.read_session(path).good_captures[0]
+    true_pose = to.camera_pose(record.measured_pose)
+    calibrated = recorded_camera_pose(record, cal)
+    assert calibrated.is_close(true_pose, 1e-6, 1e-6)
+    assert not record.measured_pose.is_close(true_pose, 1e-3, 1e-3)
+    assert recorded_camera_pose(record, None).is_close(record.measured_pose, 1e-12, 1e-12)
+
+    class Hook:
+        def after_capture(self, pose_index, attempt, captured, state) -> None:
+            self.pose = state.pose
+
+    inner = Hook()
+    hook = CalibratedQualityHook(inner, config.arm.tool_offset.to_pose(), cal)
+    state = ArmState(record.measured_pose, 0.0, 0, 0, False)
+    hook.after_capture(0, 1, CapturedFile("x.LFR", b"", 0, 0), state)
+    assert inner.pose.is_close(true_pose, 1e-6, 1e-6)
+
+
+def test_resume_keeps_the_calibration_and_refuses_another(tmp_path: Path) -> None:
+    raw, cal = _with_calibration(tmp_path, _raw(tmp_path))
+    config = parse_config(raw)
+    first = run_session(config, runtime=SessionRuntime(out_dir=tmp_path,
+                                                       clock=ManualClock())).path
+    resumed = run_session(config, runtime=SessionRuntime(out_dir=tmp_path, resume=first,
+                                                         clock=ManualClock())).path
+    names = sf.read_session(resumed).attachment_names
+    assert sf.CAMERA_CALIBRATION_ATTACHMENT in names
+    assert np.allclose(session_calibration(sf.read_session(resumed)).H, cal.H)
+    other = true_calibration(config, session="another").write(tmp_path / "other.json")
+    changed = parse_config({**raw, "camera": {**raw["camera"], "calibration": str(other)}})
+    with pytest.raises(ResumeError, match="different camera.calibration"):
+        run_session(changed, runtime=SessionRuntime(out_dir=tmp_path, resume=first,
+                                                    clock=ManualClock()))
+
+
+@pytest.mark.parametrize("content, reason", [
+    (None, "No such file"), ("{", "not JSON"), ('{"format": "x"}', "format"),
+    ('{"format": "rlff-calibration/1", "H": [[1]]}', "bad or missing field")])
+def test_bad_calibration_file_is_a_config_error_before_any_file(tmp_path: Path, content,
+                                                               reason, capsys) -> None:
+    raw = _raw(tmp_path)
+    cal = tmp_path / "cal.json"
+    if content is not None:
+        cal.write_text(content)
+    raw["camera"]["calibration"] = "cal.json"  # relative to the config file
+    cfg_path = tmp_path / "session.yaml"
+    cfg_path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match=reason) as e:
+        load_config(cfg_path)
+    assert "camera.calibration" in str(e.value) and str(cal) in str(e.value)
+    assert main(["run", str(cfg_path)]) == 2
+    err = " ".join(capsys.readouterr().err.split())
+    assert "config error" in err and "calibration" in err and "cal.json" in err
+    assert not (tmp_path / "sessions").exists()
+
+
+def test_relative_calibration_path_resolves_next_to_the_config(tmp_path: Path) -> None:
+    raw, _cal = _with_calibration(tmp_path, _raw(tmp_path))
+    raw["camera"]["calibration"] = "calibration.json"
+    (tmp_path / "cfg").mkdir()
+    cfg_path = tmp_path / "cfg" / "session.yaml"
+    cfg_path.write_text(yaml.safe_dump(raw))
+    with pytest.raises(ConfigError, match="camera.calibration"):
+        load_config(cfg_path)
+    (tmp_path / "cfg" / "calibration.json").write_bytes((tmp_path / "calibration.json")
+                                                        .read_bytes())
+    assert load_config(cfg_path).camera.calibration == tmp_path / "cfg" / "calibration.json"
+
+
+def _doctor(tmp_path: Path, exposure: dict, **changes):
+    raw = _raw(tmp_path)
+    raw["camera"]["exposure"] = exposure
+    raw, _cal = _with_calibration(tmp_path, raw, **changes)
+    cfg_path = tmp_path / "c.yaml"
+    cfg_path.write_text(yaml.safe_dump(raw))
+    return {c.name: c for c in diagnose(cfg_path)}["camera calibration"]
+
+
+def test_doctor_warns_when_the_calibration_is_for_another_camera(tmp_path: Path) -> None:
+    ok = _doctor(tmp_path, {"zoom_step": 0, "focus_step": 0})
+    assert ok.ok and not ok.warning and "sim_truth" in ok.detail
+    other = _doctor(tmp_path, {"zoom_step": 120, "focus_step": 0},
+                    camera={"serial": "B5153300000", "zoom_step": 0, "focus_step": 0})
+    assert other.ok and other.warning  # a warning, not a problem: exit code unchanged
+    assert "serial B5153300000 (camera: SIM0000001)" in other.detail
+    assert "zoom_step 0 (camera: 120)" in other.detail and "focus_step" not in other.detail
+    unset = _doctor(tmp_path, {})
+    assert unset.warning and "camera.exposure.zoom_step is not set" in unset.detail
+
+
+def test_camera_mismatches_compares_serial_zoom_focus() -> None:
+    cal = CalibrationResult(H=np.eye(5), D_m=1.0, distortion=np.zeros(2),
+                            camera_in_flange=None, rms_ray_error_mm=0.0, rms_error_px=0.0,
+                            corners_used=0, camera={"serial": "A", "zoom_step": 3,
+                                                    "focus_step": 7})
+    assert camera_mismatches(cal, "A", 3, 7) == []
+    assert len(camera_mismatches(cal, "B", 4, 8)) == 3
+    assert json.loads(cal.to_json())["camera"]["serial"] == "A"
