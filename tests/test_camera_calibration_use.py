@@ -248,3 +248,58 @@ def test_camera_mismatches_compares_serial_zoom_focus() -> None:
     assert camera_mismatches(cal, "A", 3, 7) == []
     assert len(camera_mismatches(cal, "B", 4, 8)) == 3
     assert json.loads(cal.to_json())["camera"]["serial"] == "A"
+
+
+def test_online_quality_check_decodes_and_judges_with_the_calibration(tmp_path: Path) -> None:
+    """The on-line check's workers get the calibration (analysis with its H) and its verdicts
+    compare SfM with the arm's camera pose through the calibrated camera-in-flange."""
+    from acquisition.quality import QualityPlan, quality_plan_for
+    from acquisition.quality_worker import AnalysisJob, analyse_capture, init_worker
+
+    raw = _raw(tmp_path, (1024, 768))
+    raw["quality"] = {"enabled": True, "min_features": 0, "recapture_on_fail": False,
+                      "densify_on_unregistered": False, "max_wait_s": 0.0}
+    raw, cal = _with_calibration(tmp_path, raw)
+    config = parse_config(raw)
+    started = []
+
+    class KeepingPlan(QualityPlan):
+        def start(self, *args, **kwargs):
+            started.append(super().start(*args, **kwargs))
+            return started[-1]
+
+    plan = quality_plan_for(config)
+    path = run_session(config, runtime=SessionRuntime(
+        out_dir=tmp_path, clock=ManualClock(), quality=KeepingPlan(plan.q))).path
+    contents = sf.read_session(path)
+    assert len(contents.quality) == 2 and len(started[0].verdicts) == 2
+    to = SimWorld(config.scene).settings.true_optics
+    poses = {c.pose_index: c.measured_pose for c in contents.good_captures}
+    for v in started[0].verdicts:
+        assert v.arm_pose.is_close(to.camera_pose(poses[v.analysis.pose_index]), 1e-6, 1e-6)
+    # the worker's analysis, in process: the calibrated depths of the table
+    record = contents.good_captures[0]
+    truth = to.camera_pose(record.measured_pose).translation_m[2]
+    job = AnalysisJob(0, 1, contents.attachment(record.attachment), "rlff-mono", "fast")
+    errs = []
+    for c in (cal, None):
+        init_worker(contents.attachment(sf.CALIBRATION_ATTACHMENT), c)
+        r = analyse_capture(job, keep_rlff=True)
+        lam = r.rlff[r.rlff.lambertian]
+        errs.append(float(np.median(np.abs(lam.pz1 - truth))))
+    init_worker(None)
+    assert errs[0] < 0.2 * errs[1]
+
+
+def test_check_compares_with_the_calibrated_camera_pose(session) -> None:
+    """``check`` (acquisition.report) decodes with the recorded calibration and compares SfM
+    with the arm's camera poses through its camera-in-flange."""
+    from acquisition.report import check_session
+
+    path, raw, _cal, _tmp = session
+    result = check_session(path, methods=("rlff-mono",))
+    assert not result.warnings
+    to = SimWorld(parse_config(raw).scene).settings.true_optics
+    true_m = [to.camera_pose(c.measured_pose).translation_m
+              for c in sf.read_session(path).good_captures]
+    assert np.allclose(result.arm_m, true_m, atol=1e-9)
