@@ -102,7 +102,8 @@ def analyse_lfr(lfr: bytes, store: CalibrationStore, settings: AnalysisSettings,
         cal = store.for_frame(info)
         lf = decode_raw(raw, info, cal, out=buffer(output_shape(cal)) if buffer else None)
         if calibration is not None:
-            lf = apply_calibration(lf, calibration)
+            # in place when decoded into the caller's buffer: it still holds the light field
+            lf = apply_calibration(lf, calibration, out=lf.data if buffer else None)
     except (ValueError, KeyError) as e:  # LfrFormatError, DecodeError, calibration errors
         result.error = f"cannot decode: {type(e).__name__}: {e}"
         result.decode_s = time.perf_counter() - t0

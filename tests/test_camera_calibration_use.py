@@ -303,3 +303,23 @@ def test_check_compares_with_the_calibrated_camera_pose(session) -> None:
     true_m = [to.camera_pose(c.measured_pose).translation_m
               for c in sf.read_session(path).good_captures]
     assert np.allclose(result.arm_m, true_m, atol=1e-9)
+
+
+def test_apply_calibration_in_place_equals_a_new_array(session) -> None:
+    """analyse_lfr resamples in the caller's decode buffer (the batch engine reads views from
+    it): in place must give exactly what a new array gets."""
+    from rlff.calib.apply import apply_calibration
+    from rlff.lytro.container import read_lfr
+    from rlff.lytro.decode import decode_lfr, frame_info
+
+    path, _raw_cfg, cal, _tmp = session
+    contents = sf.read_session(path)
+    f = read_lfr(contents.attachment(contents.good_captures[0].attachment))
+    store = CalibrationStore(contents.attachment(sf.CALIBRATION_ATTACHMENT))
+    lf = decode_lfr(f, store.for_frame(frame_info(f)))
+    fresh = apply_calibration(lf, cal)
+    buf = lf.data.copy()
+    inplace = apply_calibration(LightField(buf, lf.H, lf.D, weight=lf.weight), cal, out=buf)
+    assert inplace.data is buf and np.array_equal(inplace.data, fresh.data)
+    with pytest.raises(ValueError, match="out has shape"):
+        apply_calibration(lf, cal, out=buf[:1])

@@ -18,16 +18,22 @@ def undistort_directions(d: np.ndarray, k: np.ndarray, iterations: int = 20) -> 
     return x
 
 
-def apply_calibration(lf: LightField, cal: CalibrationResult) -> LightField:
+def apply_calibration(lf: LightField, cal: CalibrationResult, out: np.ndarray | None = None
+                      ) -> LightField:
     """``lf`` resampled so that sample ``n`` is the ray ``cal.H @ n`` (distortion removed:
     each view is remapped with bilinear interpolation) and carrying ``cal.H``. Blocks ~0.1 s
-    per 15x15x433x620 view row. Raises ValueError when ``cal.D_m`` differs from ``lf.D``."""
+    per 15x15x433x620 view row. ``out`` (shape and dtype of ``lf.data``; may be ``lf.data``
+    itself: each view is resampled from itself only) receives the data instead of a new
+    array. Raises ValueError when ``cal.D_m`` differs from ``lf.D`` or ``out`` does not fit."""
     if abs(cal.D_m - lf.D) > 1e-12 * max(1.0, lf.D):
         raise ValueError(f"calibration D_m {cal.D_m} differs from the light field's D {lf.D}")
     H, k, D = np.asarray(cal.H, float), np.asarray(cal.distortion, float), lf.D
     L, K = lf.n_pixel_rows, lf.n_pixel_cols
     kk, ll = np.meshgrid(np.arange(K, dtype=np.float64), np.arange(L, dtype=np.float64))
-    data = np.empty_like(lf.data)
+    if out is not None and (out.shape != lf.data.shape or out.dtype != lf.data.dtype):
+        raise ValueError(f"out has shape {out.shape} {out.dtype}, the light field "
+                         f"{lf.data.shape} {lf.data.dtype}")
+    data = np.empty_like(lf.data) if out is None else out
     weight = None if lf.weight is None else np.empty_like(lf.weight)
     for j in range(lf.n_view_rows):
         for i in range(lf.n_view_cols):
