@@ -323,3 +323,15 @@ def test_apply_calibration_in_place_equals_a_new_array(session) -> None:
     assert inplace.data is buf and np.array_equal(inplace.data, fresh.data)
     with pytest.raises(ValueError, match="out has shape"):
         apply_calibration(lf, cal, out=buf[:1])
+
+
+def test_extract_does_not_apply_the_calibration_twice(session, capsys) -> None:
+    path, raw, _cal, tmp = session
+    out = tmp / "twice"
+    assert main(["decode", str(path), "--out", str(out), "--no-h-check"]) == 0
+    npz = sorted(out.glob("*.npz"))[0]
+    capsys.readouterr()
+    assert main(["extract", str(npz), "--out", str(tmp / "f.npz"), "--h-check", "off",
+                 "--camera-calibration", raw["camera"]["calibration"]]) == 0
+    said = capsys.readouterr()
+    assert "already has the calibration's H" in " ".join((said.out + said.err).split())

@@ -75,6 +75,8 @@ def load_lightfield(path: Path, calibration: Path | None):  # -> LightField
 
 def run(args: argparse.Namespace) -> int:
     """Run ``extract``; returns 0 (errors are raised, typed)."""
+    import numpy
+
     from rlff.calib import apply_h_check, check_h
     from rlff.calib.apply import apply_calibration
     from rlff.calib.result import CalibrationResult
@@ -82,7 +84,11 @@ def run(args: argparse.Namespace) -> int:
 
     lf = load_lightfield(Path(args.input), args.calibration)
     if getattr(args, "camera_calibration", None) is not None:
-        lf = apply_calibration(lf, CalibrationResult.read(args.camera_calibration))
+        cal = CalibrationResult.read(args.camera_calibration)
+        if numpy.allclose(lf.H, cal.H, rtol=1e-9, atol=0.0):  # e.g. decoded from a session
+            console.print("the light field already has the calibration's H: not applied again")
+        else:
+            lf = apply_calibration(lf, cal)
     rlffs = extract_rlff(lf, mode=args.mode)
     mode = getattr(args, "h_check", "correct")
     if mode != "off":
