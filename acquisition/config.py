@@ -53,11 +53,16 @@ class QualitySection(StrictModel):
     """On-line quality check (RLFF + SfM after each capture)."""
 
     enabled: bool = False
-    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo"] = "rlff-mono"
+    method: Literal["rlff-mono", "rlff-stereo", "sift-mono", "sift-stereo",
+                    "rlff-hybrid"] = Field(
+        "rlff-hybrid", description="SfM features: rlff-hybrid = SIFT where the view is "
+        "Lambertian, RLFF to find where it is refracted (best in benchmarks/bench_sfm.py); "
+        "the paper's rlff-mono, rlff-stereo, sift-mono, sift-stereo")
     rlff_mode: Literal["fast", "paper"] = "fast"
     rlff_refracted: Literal["ends", "drop", "observed"] = Field(
-        "ends", description="refracted RLFFs in SfM: ends = both characteristic points "
-        "(the paper), drop, or observed = one point where the feature is seen")
+        "drop", description="refracted RLFFs in SfM: drop = left out (best in "
+        "benchmarks/bench_sfm.py), ends = both characteristic points (the paper), or "
+        "observed = one point where the feature is seen")
     min_features: int = Field(30, ge=0)
     max_saturated_fraction: float = Field(0.05, ge=0, le=1)
     recapture_on_fail: bool = True
@@ -76,6 +81,18 @@ class QualitySection(StrictModel):
     max_wait_s: float = Field(0.0, ge=0, description="how long the loop may wait after a "
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")
+    max_pose_residual_mm: float = Field(
+        5.0, gt=0, description="geometric verdict: a registered capture fails when its "
+        "motion to its registered neighbours (SfM, Sim3-fitted to the arm) differs from the "
+        "arm's by more than this")
+    max_pose_residual_deg: float = Field(
+        3.0, gt=0, description="same, for the angle between its SfM and arm orientations")
+    max_reprojection_px: float = Field(
+        2.0, gt=0, description="a capture fails when the mean reprojection error of its "
+        "observations exceeds this")
+    geometry_min_registered: int = Field(
+        5, ge=3, description="on-line, captures registered before a capture's pose residual "
+        "is judged (the end-of-session verdict judges every capture)")
     sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0)
     sfm_init_min_num_inliers: int = Field(30, ge=5)
     sfm_abs_pose_min_num_inliers: int = Field(15, ge=5)
