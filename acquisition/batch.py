@@ -69,7 +69,8 @@ def capture_jobs(plan: SessionPlan, settings: CheckSettings) -> list[CaptureJob]
     """One job per planned capture of the session."""
     return [CaptureJob(plan.name, str(plan.path), c.label, c.attachment, c.offset,
                        c.lfr_sha256, plan.calibration_offset, plan.calibration_sha256,
-                       settings.methods, settings.rlff_mode, settings.refracted)
+                       settings.methods, settings.rlff_mode, settings.refracted,
+                       plan.camera_calibration_offset, plan.camera_calibration_sha256)
             for c in plan.captures]
 
 

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from acquisition.camera_calibration import recorded_camera_pose, session_calibration
 from acquisition.results_cache import ResultsCache
 from rlff import session_format as sf
 from rlff.geometry import Pose
@@ -81,6 +82,9 @@ class SessionPlan:
     error: str = ""
     duplicate_of: str = ""  #: name of the session counted in its place
     note: str = ""
+    #: the recorded camera calibration (``camera.calibration``), "" / -1 when none
+    camera_calibration_sha256: str = ""
+    camera_calibration_offset: int = -1
 
     @property
     def checkable(self) -> bool:
@@ -109,6 +113,12 @@ def plan_session(path: Path) -> SessionPlan:
         plan.calibration_offset = s.attachment_offsets[sf.CALIBRATION_ATTACHMENT]
         plan.calibration_sha256 = hashlib.sha256(
             s.attachment(sf.CALIBRATION_ATTACHMENT)).hexdigest()
+        camera_cal = session_calibration(s)  # arm poses through its camera-in-flange
+        if camera_cal is not None:
+            plan.camera_calibration_offset = \
+                s.attachment_offsets[sf.CAMERA_CALIBRATION_ATTACHMENT]
+            plan.camera_calibration_sha256 = hashlib.sha256(
+                s.attachment(sf.CAMERA_CALIBRATION_ATTACHMENT)).hexdigest()
         for c in captures:
             digest = str(c.event.get("sha256", ""))
             if len(digest) != 64:
@@ -117,7 +127,8 @@ def plan_session(path: Path) -> SessionPlan:
             plan.captures.append(CapturePlan(
                 f"pose_{c.pose_index:04d}_attempt_{c.attempt}", c.attachment,
                 s.attachment_offsets.get(c.attachment, -1), digest,
-                dict(c.event["measured_pose"])))
+                dict(c.event["measured_pose"]) if camera_cal is None
+                else recorded_camera_pose(c, camera_cal).to_dict()))
     except (sf.SessionFileError, OSError, ValueError, KeyError) as e:
         plan.error = f"unreadable: {e}"
         recovered = Path(path).with_name(Path(path).stem + ".recovered.mcap")
@@ -171,7 +182,7 @@ def find_duplicates(plans: list[SessionPlan]) -> list[SessionPlan]:
 # ---- plans kept in the results cache (a rerun does not re-read or re-hash) ----------------
 def _plan_fields(path: Path) -> dict[str, Any]:
     st = path.stat()
-    return {"kind": "plan", "version": 1, "path": str(path.resolve()), "size": st.st_size,
+    return {"kind": "plan", "version": 2, "path": str(path.resolve()), "size": st.st_size,
             "mtime_ns": st.st_mtime_ns}
 
 
@@ -179,7 +190,9 @@ def store_plan(plan: SessionPlan, cache: ResultsCache) -> None:
     """Remember ``plan`` for this exact file (path, size, modification time)."""
     doc = {"name": plan.name, "calibration_sha256": plan.calibration_sha256,
            "calibration_offset": plan.calibration_offset, "error": plan.error,
-           "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures]}
+           "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures],
+           "camera_calibration_sha256": plan.camera_calibration_sha256,
+           "camera_calibration_offset": plan.camera_calibration_offset}
     with contextlib.suppress(OSError):  # the cache is an optimisation
         cache.store_arrays("plans", _plan_fields(plan.path), {}, doc)
 
@@ -194,4 +207,6 @@ def load_plan(path: Path, cache: ResultsCache) -> SessionPlan | None:
         return None
     d = hit[1]
     return SessionPlan(path, d["name"], d["calibration_sha256"], d["calibration_offset"],
-                       [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"])
+                       [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"],
+                       d.get("camera_calibration_sha256", ""),
+                       d.get("camera_calibration_offset", -1))

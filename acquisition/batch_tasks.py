@@ -32,6 +32,7 @@ from acquisition.dataset_report import MethodOutcome
 from acquisition.results_cache import ResultsCache, canonical_json, entry_key
 from rlff import session_format as sf
 from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.calib.result import CalibrationResult
 from rlff.features import RLFFSet
 from rlff.geometry import Pose
 from rlff.lytro.calibration import CalibrationStore
@@ -64,13 +65,18 @@ class CaptureJob:
     methods: tuple[str, ...]
     rlff_mode: str = "fast"
     refracted: str = "ends"
+    camera_calibration_offset: int = -1  #: the recorded camera.calibration; -1: none
+    camera_calibration_sha256: str = ""
 
     def cache_fields(self) -> dict[str, Any]:
         """The capture entry's key. The methods are not in it: an entry holds the features
         of every method computed so far and serves any subset of them."""
-        return {"kind": "capture", "version": TASK_VERSION, "lfr_sha256": self.lfr_sha256,
-                "calibration_sha256": self.calibration_sha256, "rlff_mode": self.rlff_mode,
-                "refracted": self.refracted}
+        fields = {"kind": "capture", "version": TASK_VERSION, "lfr_sha256": self.lfr_sha256,
+                  "calibration_sha256": self.calibration_sha256, "rlff_mode": self.rlff_mode,
+                  "refracted": self.refracted}
+        if self.camera_calibration_sha256:  # decoded with it: another entry
+            fields["camera_calibration_sha256"] = self.camera_calibration_sha256
+        return fields
 
     @property
     def key(self) -> str:
@@ -186,6 +192,19 @@ def calibration_store(job: CaptureJob) -> CalibrationStore:
     return _STORES[sha256]
 
 
+def camera_calibration(job: CaptureJob) -> CalibrationResult | None:
+    """The session's recorded camera calibration (None when it recorded none). Raises
+    ValueError when it changed since the check was planned or is not a calibration."""
+    if not job.camera_calibration_sha256:
+        return None
+    data = read_attachment(job.path, sf.CAMERA_CALIBRATION_ATTACHMENT,
+                           job.camera_calibration_offset)
+    if hashlib.sha256(data).hexdigest() != job.camera_calibration_sha256:
+        raise ValueError(f"{sf.CAMERA_CALIBRATION_ATTACHMENT} changed since the check was "
+                         "planned")
+    return CalibrationResult.from_json(data, source=sf.CAMERA_CALIBRATION_ATTACHMENT)
+
+
 def read_lfr(job: CaptureJob) -> bytes:
     """The capture's LFR bytes, checked against the SHA-256 recorded at capture time."""
     data = read_attachment(job.path, job.attachment, job.lfr_offset)
@@ -200,11 +219,12 @@ def analyse(job: CaptureJob, methods: tuple[str, ...]) -> CaptureResult:
     try:
         lfr = read_lfr(job)
         store = calibration_store(job)
+        camera_cal = camera_calibration(job)
     except (ValueError, KeyError, OSError) as e:  # SessionFileError, damaged archive
         out.error = f"cannot read: {type(e).__name__}: {e}"
         return out
     a = analyse_lfr(lfr, store, AnalysisSettings(methods, job.rlff_mode, job.refracted),
-                    verify=True, buffer=decode_buffer)
+                    verify=True, buffer=decode_buffer, calibration=camera_cal)
     if not a.features:
         out.error = a.error or "no features"
         return out

@@ -9,6 +9,7 @@ not fitted: a fit (``rlff-capture calibrate``) takes minutes, too slow for the d
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -272,7 +273,8 @@ def test_online_quality_check_decodes_and_judges_with_the_calibration(tmp_path: 
     path = run_session(config, runtime=SessionRuntime(
         out_dir=tmp_path, clock=ManualClock(), quality=KeepingPlan(plan.q))).path
     contents = sf.read_session(path)
-    assert len(contents.quality) == 2 and len(started[0].verdicts) == 2
+    per_capture = [q for q in contents.quality if not q.get("final")]
+    assert len(per_capture) == 2 and len(started[0].verdicts) == 2
     to = SimWorld(config.scene).settings.true_optics
     poses = {c.pose_index: c.measured_pose for c in contents.good_captures}
     for v in started[0].verdicts:
@@ -335,3 +337,31 @@ def test_extract_does_not_apply_the_calibration_twice(session, capsys) -> None:
                  "--camera-calibration", raw["camera"]["calibration"]]) == 0
     said = capsys.readouterr()
     assert "already has the calibration's H" in " ".join((said.out + said.err).split())
+
+
+def test_batch_check_plans_and_analyses_with_the_calibration(session) -> None:
+    """The Dask engine of ``check`` (acquisition.batch*): the plan's arm poses are the true
+    camera poses (calibrated camera-in-flange) and each capture is analysed with the H, in a
+    cache entry of its own."""
+    from acquisition.batch import CheckSettings, capture_jobs
+    from acquisition.batch_plan import plan_session
+    from acquisition.batch_tasks import analyse
+
+    path, raw, _cal, _tmp = session
+    plan = plan_session(path)
+    assert plan.checkable and len(plan.camera_calibration_sha256) == 64
+    to = SimWorld(parse_config(raw).scene).settings.true_optics
+    records = sf.read_session(path).good_captures
+    for c, rec in zip(plan.captures, records, strict=True):
+        assert c.pose.is_close(to.camera_pose(rec.measured_pose), 1e-6, 1e-6)
+    job = capture_jobs(plan, CheckSettings(("rlff-mono",)))[0]
+    plain = dataclasses.replace(job, camera_calibration_sha256="", camera_calibration_offset=-1)
+    assert job.key != plain.key
+    truth = to.camera_pose(records[0].measured_pose).translation_m[2]
+    errs = []
+    for j in (job, plain):
+        r = analyse(j, ("rlff-mono",))
+        assert not r.error and r.views
+        lam = r.rlff[r.rlff.lambertian]
+        errs.append(float(np.median(np.abs(lam.pz1 - truth))))
+    assert errs[0] < 0.2 * errs[1]
