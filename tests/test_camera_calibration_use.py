@@ -171,14 +171,18 @@ def test_arm_comparison_uses_the_calibrated_camera_in_flange(session) -> None:
 
 def test_resume_keeps_the_calibration_and_refuses_another(tmp_path: Path) -> None:
     raw, cal = _with_calibration(tmp_path, _raw(tmp_path))
+    faulty = {**raw, "capture": {**raw["capture"], "retries": 0},
+              "camera": {**raw["camera"], "faults": [{"at_capture": 1, "kind": "timeout"}]}}
+    first = run_session(parse_config(faulty), runtime=SessionRuntime(
+        out_dir=tmp_path, clock=ManualClock())).path
+    assert set(sf.read_session(first).captured_pose_indices()) == {0}  # pose 1 is missing
     config = parse_config(raw)
-    first = run_session(config, runtime=SessionRuntime(out_dir=tmp_path,
-                                                       clock=ManualClock())).path
     resumed = run_session(config, runtime=SessionRuntime(out_dir=tmp_path, resume=first,
                                                          clock=ManualClock())).path
-    names = sf.read_session(resumed).attachment_names
-    assert sf.CAMERA_CALIBRATION_ATTACHMENT in names
-    assert np.allclose(session_calibration(sf.read_session(resumed)).H, cal.H)
+    contents = sf.read_session(resumed)
+    assert resumed != first and set(contents.captured_pose_indices()) == {0, 1}
+    assert list(contents.attachment_names).count(sf.CAMERA_CALIBRATION_ATTACHMENT) == 1
+    assert np.allclose(session_calibration(contents).H, cal.H)
     other = true_calibration(config, session="another").write(tmp_path / "other.json")
     changed = parse_config({**raw, "camera": {**raw["camera"], "calibration": str(other)}})
     with pytest.raises(ResumeError, match="different camera.calibration"):
