@@ -19,6 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from acquisition.camera_calibration import recorded_camera_pose, session_calibration
 from acquisition.report import recorded_online_verdict, recorded_quality
 from acquisition.results_cache import ResultsCache
 from acquisition.verdict import GeometryLimits
@@ -91,6 +92,9 @@ class SessionPlan:
     refracted: str = "drop"  #: the session's recorded ``quality.rlff_refracted``
     limits: GeometryLimits = field(default_factory=GeometryLimits)  #: recorded quality limits
     online_verdict: str = ""  #: the recorded on-line session verdict ("" when none)
+    #: the recorded camera calibration (``camera.calibration``), "" / -1 when none
+    camera_calibration_sha256: str = ""
+    camera_calibration_offset: int = -1
 
     @property
     def checkable(self) -> bool:
@@ -122,6 +126,12 @@ def plan_session(path: Path) -> SessionPlan:
         plan.calibration_offset = s.attachment_offsets[sf.CALIBRATION_ATTACHMENT]
         plan.calibration_sha256 = hashlib.sha256(
             s.attachment(sf.CALIBRATION_ATTACHMENT)).hexdigest()
+        camera_cal = session_calibration(s)  # arm poses through its camera-in-flange
+        if camera_cal is not None:
+            plan.camera_calibration_offset = \
+                s.attachment_offsets[sf.CAMERA_CALIBRATION_ATTACHMENT]
+            plan.camera_calibration_sha256 = hashlib.sha256(
+                s.attachment(sf.CAMERA_CALIBRATION_ATTACHMENT)).hexdigest()
         for c in captures:
             digest = str(c.event.get("sha256", ""))
             if len(digest) != 64:
@@ -130,7 +140,8 @@ def plan_session(path: Path) -> SessionPlan:
             plan.captures.append(CapturePlan(
                 f"pose_{c.pose_index:04d}_attempt_{c.attempt}", c.attachment,
                 s.attachment_offsets.get(c.attachment, -1), digest,
-                dict(c.event["measured_pose"]), c.pose_index, c.attempt,
+                dict(c.event["measured_pose"]) if camera_cal is None
+                else recorded_camera_pose(c, camera_cal).to_dict(), c.pose_index, c.attempt,
                 str(c.event.get("role", "planned"))))
     except (sf.SessionFileError, OSError, ValueError, KeyError) as e:
         plan.error = f"unreadable: {e}"
@@ -195,7 +206,9 @@ def store_plan(plan: SessionPlan, cache: ResultsCache) -> None:
            "calibration_offset": plan.calibration_offset, "error": plan.error,
            "note": plan.note, "captures": [dataclasses.asdict(c) for c in plan.captures],
            "refracted": plan.refracted, "limits": dataclasses.asdict(plan.limits),
-           "online_verdict": plan.online_verdict}
+           "online_verdict": plan.online_verdict,
+           "camera_calibration_sha256": plan.camera_calibration_sha256,
+           "camera_calibration_offset": plan.camera_calibration_offset}
     with contextlib.suppress(OSError):  # the cache is an optimisation
         cache.store_arrays("plans", _plan_fields(plan.path), {}, doc)
 
@@ -211,4 +224,6 @@ def load_plan(path: Path, cache: ResultsCache) -> SessionPlan | None:
     d = hit[1]
     return SessionPlan(path, d["name"], d["calibration_sha256"], d["calibration_offset"],
                        [CapturePlan(**c) for c in d["captures"]], d["error"], "", d["note"],
-                       d["refracted"], GeometryLimits(**d["limits"]), d["online_verdict"])
+                       d["refracted"], GeometryLimits(**d["limits"]), d["online_verdict"],
+                       d.get("camera_calibration_sha256", ""),
+                       d.get("camera_calibration_offset", -1))

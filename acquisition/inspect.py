@@ -15,6 +15,7 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
+from acquisition import camera_calibration
 from rlff import session as S
 from rlff.lytro.container import LfrFormatError, read_lfr
 
@@ -118,6 +119,7 @@ def print_info(path: str | Path, console: Console | None = None) -> IntegrityRep
                   f"({c.chunk_compression or 'uncompressed'}), message data "
                   f"{_mb(c.chunk_bytes_uncompressed)} MB -> {_mb(c.chunk_bytes_compressed)} MB "
                   f"({ratio:.1f}x); {len(c.attachment_names)} attachments {_mb(att_bytes)} MB")
+    console.print(camera_calibration.info_line(c))
     for e in c.events:
         if e.get("kind") not in ("start",):
             console.print(f"  event [magenta]{e.get('kind')}[/]: {e.get('message', '')}")
@@ -151,7 +153,7 @@ def _print_problems(report: IntegrityReport, console: Console) -> None:
     if report.ok:
         n = report.n_captures
         console.print("[yellow]integrity: nothing to verify (0 captures)" if n == 0 else
-                      f"[green]integrity: all {n} captures verified")
+                      f"[green]integrity: all captures verified ({n})")
         return
     console.print("[red]integrity: PROBLEMS found[/]")
     for p in report.problems:

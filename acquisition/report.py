@@ -25,6 +25,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 
+from acquisition.camera_calibration import recorded_camera_pose, session_calibration  # noqa: E402
 from acquisition.config import QualitySection  # noqa: E402
 from acquisition.verdict import (  # noqa: E402
     CaptureVerdict,
@@ -221,16 +222,17 @@ def check_session(path: str | Path, methods: tuple[str, ...] = METHODS, rlff_mod
     recorded = recorded_quality(s)
     limits = GeometryLimits.of(recorded)
     settings = AnalysisSettings(tuple(methods), rlff_mode, refracted or recorded.rlff_refracted)
+    camera_cal = session_calibration(s)  # camera.calibration, when the session recorded one
     analyses, arm, keys = [], [], []
     warnings: list[str] = []
     for c in captures:
-        a = analyse_lfr(s.attachment(c.attachment), store, settings)
+        a = analyse_lfr(s.attachment(c.attachment), store, settings, calibration=camera_cal)
         if a.error:
             warnings.append(f"pose {c.pose_index} attempt {c.attempt}: {a.error}")
         if not a.features:  # not decoded, or no features to match: left out of SfM
             continue
         analyses.append(a)
-        arm.append(c.measured_pose)
+        arm.append(recorded_camera_pose(c, camera_cal))
         keys.append((c.pose_index, c.attempt, str(c.event.get("role", "planned"))))
     refr = [a.refracted_fraction for a in analyses]
     results = [method_result([a.features[m] for a in analyses], arm, keys, m, options, seeds,

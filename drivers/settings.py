@@ -11,6 +11,7 @@ accepted as a number (YAML ``true`` would otherwise count as 1).
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated, Any, Literal, get_args, get_origin
 
 import numpy as np
@@ -202,6 +203,10 @@ class CameraSettings(StrictModel):
     type: str
     exposure: ExposureSettings = Field(default_factory=ExposureSettings)
     capture_timeout_s: float = Field(10.0, gt=0, le=3600)
+    calibration: Path | None = Field(
+        None, description="calibration.json from `rlff-capture calibrate` (relative to the "
+        "config file): its H, distortion and camera-in-flange are used by decode, check and "
+        "the quality check; recorded in the session")
 
 
 class SyncSettings(StrictModel):

@@ -51,6 +51,8 @@ from rlff.geometry import Pose
 __all__ = [
     "BASE_FRAME",
     "CALIBRATION_ATTACHMENT",
+    "CAMERA_CALIBRATION_ATTACHMENT",
+    "CAMERA_CALIBRATION_MEDIA_TYPE",
     "CALIBRATION_MEDIA_TYPE",
     "CAMERA_FRAME",
     "CAMERA_METADATA",
@@ -92,6 +94,9 @@ MCAP_MAGIC = b"\x89MCAP0\r\n"
 LFR_MEDIA_TYPE = "application/x-lytro-lfr"
 CALIBRATION_MEDIA_TYPE = "application/x-tar"
 CALIBRATION_ATTACHMENT = "calibration/caldata.tar"
+#: the geometric calibration the session used (``camera.calibration``), byte-exact
+CAMERA_CALIBRATION_ATTACHMENT = "calibration/camera_calibration.json"
+CAMERA_CALIBRATION_MEDIA_TYPE = "application/json"
 SESSION_METADATA = "rlff.session"
 CAMERA_METADATA = "rlff.camera"
 RECOVERY_METADATA = "rlff.recovery"
