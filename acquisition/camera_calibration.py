@@ -2,7 +2,7 @@
 ``rlff-capture calibrate``) as a session uses it.
 
 One place for every consumer: the bytes a session records
-(:data:`rlff.session_format.CAMERA_CALIBRATION_ATTACHMENT`), the calibration a recorded session
+(:data:`rlff.session.CAMERA_CALIBRATION_ATTACHMENT`), the calibration a recorded session
 used (:func:`session_calibration`, for ``decode``, ``check`` and the quality check), the arm's
 camera pose through the calibrated camera-in-flange (:func:`camera_pose_from_tcp`,
 :func:`recorded_camera_pose`, :class:`CalibratedQualityHook`) and the comparison with the
@@ -19,7 +19,7 @@ from acquisition.config import SessionConfig
 from acquisition.orchestrator import QualityAction, QualityHook, QualityPlan
 from acquisition.recorder import SessionRecorder
 from drivers.base import ArmState, CapturedFile
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.calib.result import CalibrationFileError, CalibrationResult
 from rlff.geometry import Pose
 

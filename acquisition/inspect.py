@@ -134,7 +134,7 @@ def print_info(path: str | Path, console: Console | None = None) -> IntegrityRep
         console.print(f"calibration {S.CALIBRATION_ATTACHMENT}: SHA-256 "
                       f"{'matches the one recorded at capture time' if cal.ok else 'MISMATCH'}")
     final = next((q for q in c.quality if q.get("final")), None)
-    if final is not None:  # the on-line quality check's session verdict (acquisition.verdict)
+    if final is not None:  # the on-line check's session verdict (acquisition.quality.verdict)
         good = final.get("session_verdict") == "good"
         console.print(("[green]" if good else "[red]") + "quality: session verdict "
                       f"{final.get('session_verdict', '?')}" + ("" if good else

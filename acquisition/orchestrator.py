@@ -39,7 +39,7 @@ class ProgressSink(Protocol):
 
 
 class QualityHook(Protocol):
-    """What the orchestrator asks of the on-line quality check (see acquisition.quality)."""
+    """What the orchestrator asks of the on-line quality check (see acquisition.quality.check)."""
 
     def after_capture(self, pose_index: int, attempt: int, captured: CapturedFile,
                       state: ArmState) -> None: ...
@@ -52,7 +52,7 @@ class QualityHook(Protocol):
 
 
 class QualityPlan(Protocol):
-    """How a session starts its on-line quality check (see acquisition.quality.QualityPlan).
+    """How a session starts its on-line quality check (see acquisition.quality.check.QualityPlan).
 
     The session calls :meth:`calibration` *before* it creates the file (so a missing
     calibration costs no file), then :meth:`start` once the recorder exists."""

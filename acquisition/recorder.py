@@ -7,7 +7,7 @@ moment leaves a file that ``rlff-capture recover`` completes, losing at most the
 flight.
 
 Live view: listeners added to :attr:`SessionRecorder.listeners` see every message after it is
-written (see :mod:`acquisition.live`); they must not block.
+written (see :mod:`acquisition.live.server`); they must not block.
 """
 
 from __future__ import annotations

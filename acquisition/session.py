@@ -25,7 +25,7 @@ from acquisition.camera_calibration import (
 )
 from acquisition.config import ConfigError, SessionConfig
 from acquisition.hardware import build_hardware
-from acquisition.live import start_live
+from acquisition.live.server import start_live
 from acquisition.orchestrator import (
     DEFAULT_CAPTURE_BYTES,
     SPACE_MARGIN_BYTES,
@@ -122,7 +122,8 @@ def check_resumable(config: SessionConfig, contents: sf.SessionContents) -> None
 class SessionRuntime:
     """What a session needs besides its config: where the file goes (``out_dir``, default
     ``session.output_dir``), the file to ``resume``, the clock, the progress display, the
-    on-line quality check (``acquisition.quality.quality_plan_for``) and the operator prompt."""
+    on-line quality check (``acquisition.quality.check.quality_plan_for``) and the operator
+    prompt."""
 
     out_dir: Path | None = None
     resume: Path | None = None

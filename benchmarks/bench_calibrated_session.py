@@ -33,7 +33,7 @@ from acquisition.commands.decode import decode_session  # noqa: E402
 from acquisition.config import parse_config  # noqa: E402
 from acquisition.session import SessionRuntime, run_session  # noqa: E402
 from rlff import extract_rlff  # noqa: E402
-from rlff import session_format as sf  # noqa: E402
+from rlff import session as sf  # noqa: E402
 from rlff.lightfield import LightField  # noqa: E402
 from sim.world.simworld import SimWorld  # noqa: E402
 

@@ -5,7 +5,7 @@ dataset on a cluster.
 Run: ``python benchmarks/bench_check.py [--sessions 6] [--captures 6] [--data DIR]
 [--full-size]`` (a few minutes on 2 cores). All timings in one run, side by side:
 
-* A: today's serial check (:func:`acquisition.report.check_session`, one session after the
+* A: today's serial check (:func:`acquisition.check.report.check_session`, one session after the
   other, in this process);
 * S: the new in-process path (``--workers 0``), no cache;
 * W1 / W2: a LocalCluster of 1 / 2 single-threaded worker processes, fresh cache (cluster
@@ -37,9 +37,9 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from acquisition.batch import CheckSettings, DatasetRun, run_distributed, run_serial  # noqa: E402
-from acquisition.batch_cluster import local_cluster  # noqa: E402
-from acquisition.batch_plan import find_duplicates, plan_session, session_paths  # noqa: E402
+from acquisition.check.cluster import local_cluster  # noqa: E402
+from acquisition.check.engine import CheckSettings, DatasetRun, run_distributed, run_serial  # noqa: E402
+from acquisition.check.plan import find_duplicates, plan_session, session_paths  # noqa: E402
 from rlff.sfm import METHODS  # noqa: E402
 
 TARGET_WORKERS = 1.7
@@ -168,7 +168,7 @@ def main() -> None:
         shutil.rmtree(tmp, ignore_errors=True)
         return
 
-    from acquisition.report import check_session
+    from acquisition.check.report import check_session
 
     loads = []
     t0 = time.perf_counter()

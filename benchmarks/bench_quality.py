@@ -20,9 +20,9 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from acquisition.config import QualitySection  # noqa: E402
-from acquisition.quality import ONLINE_WINDOW, judge, sfm_options  # noqa: E402
-from acquisition.quality_worker import AnalysisJob, analyse_capture, init_worker  # noqa: E402
-from acquisition.verdict import GeometryLimits, residuals_for  # noqa: E402
+from acquisition.quality.check import ONLINE_WINDOW, judge, sfm_options  # noqa: E402
+from acquisition.quality.verdict import GeometryLimits, residuals_for  # noqa: E402
+from acquisition.quality.worker import AnalysisJob, analyse_capture, init_worker  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
 from rlff.sfm import IncrementalSfM  # noqa: E402
 

@@ -1,8 +1,8 @@
 """``bench_paper_tables.py --workers N``: the same simulated sequences recorded as session files
 (the simulated arm and camera through the orchestrator, one task per sequence) and analysed
-through ``check``'s machinery (:mod:`acquisition.batch`: capture tasks, SfM tasks, the results
-cache), on N local Dask workers (0: in-process). Tables I and II come from
-:mod:`acquisition.dataset_report` (mean ± sd over sequences).
+through ``check``'s machinery (:mod:`acquisition.check.engine`: capture tasks, SfM tasks, the
+results cache), on N local Dask workers (0: in-process). Tables I and II come from
+:mod:`acquisition.check.dataset_report` (mean ± sd over sequences).
 
 The captures are rendered by the simulated camera of a session (its own noise stream), so the
 figures are close to, not identical with, the in-memory path of ``bench_paper_tables.py``.
@@ -15,10 +15,10 @@ import time
 from pathlib import Path
 from typing import Any
 
-from acquisition.batch import CheckSettings, run_distributed, run_serial
-from acquisition.batch_cluster import local_cluster
-from acquisition.batch_plan import find_duplicates, plan_session, session_paths
-from acquisition.dataset_report import TABLE1, TABLE2, markdown, table_one, table_two
+from acquisition.check.cluster import local_cluster
+from acquisition.check.dataset_report import TABLE1, TABLE2, markdown, table_one, table_two
+from acquisition.check.engine import CheckSettings, run_distributed, run_serial
+from acquisition.check.plan import find_duplicates, plan_session, session_paths
 from rlff.sfm import METHODS
 
 

@@ -19,15 +19,15 @@ import numpy as np
 import pycolmap
 import pytest
 
-from acquisition import batch_tasks
-from acquisition.batch import (
+from acquisition.check import tasks as batch_tasks
+from acquisition.check.engine import (
     CheckSettings,
     DatasetRun,
     capture_jobs,
     run_distributed,
     run_serial,
 )
-from acquisition.batch_plan import find_duplicates, plan_session, session_paths
+from acquisition.check.plan import find_duplicates, plan_session, session_paths
 from tests.batch_fixtures import make_sessions
 from tests.conftest import REPO_ROOT
 
@@ -52,7 +52,7 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def cluster():
-    from acquisition.batch_cluster import local_cluster
+    from acquisition.check.cluster import local_cluster
 
     c = local_cluster(2, memory_limit=2 * 2**30)
     yield c
@@ -82,7 +82,7 @@ def test_duplicates_counted_once(dataset: Path) -> None:
 
 def test_two_workers_give_the_serial_results_and_todays_check(dataset: Path, cluster,
                                                               tmp_path: Path) -> None:
-    from acquisition.report import check_session
+    from acquisition.check.report import check_session
 
     plans = plans_of(dataset)
     serial = run_serial(plans, SETTINGS, None, True, tmp_path / "m0")
@@ -195,7 +195,7 @@ def test_a_capture_that_keeps_killing_workers_is_a_reported_failure(dataset: Pat
     import dask
     import distributed  # noqa: F401 -- loads its config defaults before they are overridden
 
-    from acquisition.batch_cluster import local_cluster
+    from acquisition.check.cluster import local_cluster
 
     plans = plans_of(dataset)[:1]
     with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
@@ -274,7 +274,7 @@ def test_check_on_a_running_scheduler_writes_the_reports_and_models(dataset: Pat
 
 
 def test_sfm_cache_key_holds_seeds_refracted_limits_and_capture_roles() -> None:
-    from acquisition.verdict import GeometryLimits
+    from acquisition.quality.verdict import GeometryLimits
 
     job = batch_tasks.SfmJob("s", "rlff-mono", "drop", {"seed": 0}, "", 3, GeometryLimits())
     args = (["k1", "k2"], [{"p": 1}, {"p": 2}], [(0, 1, "planned"), (1, 1, "planned")])

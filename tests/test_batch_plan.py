@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.batch_plan import (
+from acquisition.check.plan import (
     CapturePlan,
     DatasetError,
     SessionPlan,
@@ -80,8 +80,8 @@ def test_names_made_unique_across_folders() -> None:
 def test_plans_are_kept_per_exact_file(tmp_path: Path) -> None:
     import os
 
-    from acquisition.batch_plan import load_plan, store_plan
-    from acquisition.results_cache import ResultsCache
+    from acquisition.check.cache import ResultsCache
+    from acquisition.check.plan import load_plan, store_plan
 
     cache = ResultsCache(tmp_path / "cache")
     f = tmp_path / "bad.mcap"
@@ -100,8 +100,8 @@ def test_plan_carries_the_recorded_online_verdict_refracted_mode_and_limits(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import dataclasses
 
-    from acquisition.report import check_session
-    from rlff import session_format as sf
+    from acquisition.check.report import check_session
+    from rlff import session as sf
     from tests.batch_fixtures import make_sessions
 
     quality = {"rlff_refracted": "observed", "max_pose_residual_deg": 2.5}

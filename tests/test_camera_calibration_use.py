@@ -30,7 +30,7 @@ from acquisition.session import ResumeError, SessionRuntime, run_session
 from drivers.base import ArmState, CapturedFile
 from drivers.clock import ManualClock
 from rlff import extract_rlff
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.analysis import AnalysisSettings, analyse_lfr
 from rlff.calib.result import CalibrationResult
 from rlff.lightfield import LightField
@@ -258,8 +258,8 @@ def test_camera_mismatches_compares_serial_zoom_focus() -> None:
 def test_online_quality_check_decodes_and_judges_with_the_calibration(tmp_path: Path) -> None:
     """The on-line check's workers get the calibration (analysis with its H) and its verdicts
     compare SfM with the arm's camera pose through the calibrated camera-in-flange."""
-    from acquisition.quality import QualityPlan, quality_plan_for
-    from acquisition.quality_worker import AnalysisJob, analyse_capture, init_worker
+    from acquisition.quality.check import QualityPlan, quality_plan_for
+    from acquisition.quality.worker import AnalysisJob, analyse_capture, init_worker
 
     raw = _raw(tmp_path, (1024, 768))
     raw["quality"] = {"enabled": True, "min_features": 0, "recapture_on_fail": False,
@@ -298,9 +298,9 @@ def test_online_quality_check_decodes_and_judges_with_the_calibration(tmp_path: 
 
 
 def test_check_compares_with_the_calibrated_camera_pose(session) -> None:
-    """``check`` (acquisition.report) decodes with the recorded calibration and compares SfM
+    """``check`` (acquisition.check.report) decodes with the recorded calibration and compares SfM
     with the arm's camera poses through its camera-in-flange."""
-    from acquisition.report import check_session
+    from acquisition.check.report import check_session
 
     path, raw, _cal, _tmp = session
     result = check_session(path, methods=("rlff-mono",))
@@ -344,12 +344,12 @@ def test_extract_does_not_apply_the_calibration_twice(session, capsys) -> None:
 
 
 def test_batch_check_plans_and_analyses_with_the_calibration(session) -> None:
-    """The Dask engine of ``check`` (acquisition.batch*): the plan's arm poses are the true
+    """The Dask engine of ``check`` (acquisition.check.engine*): the plan's arm poses are the true
     camera poses (calibrated camera-in-flange) and each capture is analysed with the H, in a
     cache entry of its own."""
-    from acquisition.batch import CheckSettings, capture_jobs
-    from acquisition.batch_plan import plan_session
-    from acquisition.batch_tasks import analyse
+    from acquisition.check.engine import CheckSettings, capture_jobs
+    from acquisition.check.plan import plan_session
+    from acquisition.check.tasks import analyse
 
     path, raw, _cal, _tmp = session
     plan = plan_session(path)

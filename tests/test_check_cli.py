@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.batch_cluster import (
+from acquisition.check.cluster import (
     ClusterError,
     ClusterOptions,
     connect,

@@ -8,8 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from acquisition.commands.check import session_files
-from acquisition.report import (
+from acquisition.check.report import (
     COLUMNS,
     MethodResult,
     SessionCheck,
@@ -17,6 +16,7 @@ from acquisition.report import (
     table_rows,
     write_report,
 )
+from acquisition.commands.check import session_files
 
 
 def fake_check(name: str = "s1") -> SessionCheck:

@@ -12,7 +12,7 @@ from acquisition.cli import main
 from acquisition.config import parse_config
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.lfio import read_eslf
 from rlff.lightfield import LightField
 from rlff.lytro.container import read_lfr

@@ -6,7 +6,7 @@ import csv
 import math
 from pathlib import Path
 
-from acquisition.dataset_report import (
+from acquisition.check.dataset_report import (
     Failure,
     MethodOutcome,
     SessionOutcome,

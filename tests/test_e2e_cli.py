@@ -15,7 +15,7 @@ from pathlib import Path
 import yaml
 from mcap.reader import make_reader
 
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.lytro.container import read_lfr, sha256_hex
 from tests.conftest import REPO_ROOT, sim_config
 

@@ -12,7 +12,7 @@ import pytest
 import yaml
 
 from acquisition.config import parse_config
-from rlff import session_format as sf
+from rlff import session as sf
 from tests.conftest import REPO_ROOT, sim_config
 
 pytest.importorskip("rtde_control")

@@ -8,7 +8,7 @@ from acquisition.hardware import build_hardware
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from drivers.errors import CameraDisconnected, CameraError, CaptureTimeout, CorruptCapture
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.geometry import Pose
 
 

@@ -170,8 +170,8 @@ def test_per_capture_analysis_reports_the_h_check() -> None:
 
 
 def test_quality_status_carries_the_h_check() -> None:
-    from acquisition.quality import Verdict
-    from acquisition.quality_worker import CaptureAnalysis
+    from acquisition.quality.check import Verdict
+    from acquisition.quality.worker import CaptureAnalysis
     from rlff.geometry import Pose
 
     a = CaptureAnalysis(0, 1, "planned", n_rlff=40, n_refracted=38, h_check="inconsistent",

@@ -14,7 +14,7 @@ import yaml
 from mcap.reader import make_reader
 
 from acquisition.commands.doctor import diagnose
-from rlff import session_format as sf
+from rlff import session as sf
 from tests.conftest import REPO_ROOT, sim_config
 
 pytest.importorskip("rtde_control")

@@ -20,7 +20,7 @@ from acquisition.orchestrator import StorageError
 from acquisition.recorder import SessionRecorder
 from acquisition.session import ResumeError, SessionRuntime, check_resumable, run_session
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 from tests.conftest import REPO_ROOT, sim_config
 
 CLI = [sys.executable, "-m", "acquisition.cli"]

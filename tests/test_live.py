@@ -9,9 +9,9 @@ import time
 
 import pytest
 
-from acquisition.live import LiveView, parse_host_port
-from acquisition.live_layout import layout_json
-from acquisition.live_replay import SessionPlayer
+from acquisition.live.layout import layout_json
+from acquisition.live.replay import SessionPlayer
+from acquisition.live.server import LiveView, parse_host_port
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
 from rlff import session as S
@@ -209,7 +209,7 @@ def test_image_size_reads_jpeg_and_png_headers():
     import cv2
     import numpy as np
 
-    from acquisition.live import image_size
+    from acquisition.live.server import image_size
 
     img = np.zeros((37, 53, 3), np.uint8)
     for ext in (".jpg", ".png"):

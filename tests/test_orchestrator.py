@@ -7,7 +7,7 @@ from mcap.reader import make_reader
 
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 
 
 def run(config, tmp_path, **kw):

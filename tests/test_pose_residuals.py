@@ -71,7 +71,7 @@ def test_fit_needs_two_distinct_centres() -> None:
 
 
 def test_judge_geometry_fails_closed_and_names_the_limit() -> None:
-    from acquisition.verdict import GeometryLimits, judge_geometry
+    from acquisition.quality.verdict import GeometryLimits, judge_geometry
     from rlff.metrics import PoseResidual
 
     lim = GeometryLimits(5.0, 3.0, 2.0, online_min_registered=5)

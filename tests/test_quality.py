@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 
 from acquisition.config import ConfigError, QualitySection
-from acquisition.quality import judge, quality_plan_for
-from acquisition.quality_worker import CaptureAnalysis
+from acquisition.quality.check import judge, quality_plan_for
+from acquisition.quality.worker import CaptureAnalysis
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
 
@@ -199,7 +199,7 @@ def test_running_trajectory_error_handles_collinear_paths() -> None:
 
 def test_a_capture_whose_extraction_fails_is_reported_not_raised(pictures, monkeypatch):
     import rlff.analysis
-    from acquisition.quality_worker import AnalysisJob, analyse_capture, init_worker
+    from acquisition.quality.worker import AnalysisJob, analyse_capture, init_worker
 
     def broken(lf, mode):
         raise np.linalg.LinAlgError("Eigenvalues did not converge")

@@ -16,10 +16,10 @@ import pytest
 from rich.console import Console
 
 from acquisition.inspect import print_info
-from acquisition.quality import quality_plan_for
+from acquisition.quality.check import quality_plan_for
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
-from rlff import session_format as sf
+from rlff import session as sf
 from rlff.geometry import Pose
 
 N_POSES, START_Y, STEP_Y, Z_M = 6, -0.05, 0.02, 0.6

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from acquisition.results_cache import ResultsCache, canonical_json, entry_key
+from acquisition.check.cache import ResultsCache, canonical_json, entry_key
 
 
 def test_key_is_canonical_and_changes_with_any_field() -> None:

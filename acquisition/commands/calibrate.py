@@ -40,7 +40,7 @@ from rlff.geometry import Pose
 from rlff.lytro.calibration import CalibrationStore
 from rlff.lytro.container import read_lfr
 from rlff.lytro.decode import decode_lfr, frame_info
-from rlff.session_format import CALIBRATION_ATTACHMENT, read_session
+from rlff.session import CALIBRATION_ATTACHMENT, read_session
 
 COMMAND = "calibrate"
 MIN_CORNERS_PER_CAPTURE = 12

@@ -70,7 +70,7 @@ def add_parser(sub: Any) -> None:
 
 def session_files(path: Path) -> list[Path]:
     """The .mcap files of one PATH; raises FileNotFoundError naming what is missing."""
-    from acquisition.batch_plan import DatasetError, session_paths
+    from acquisition.check.plan import DatasetError, session_paths
 
     try:
         return session_paths([path])
@@ -88,7 +88,7 @@ def default_out(paths: list[Path]) -> Path:
 
 def open_cluster(args: argparse.Namespace) -> Any:
     """The Cluster to run on, or None for the in-process path; raises ClusterError."""
-    from acquisition.batch_cluster import (
+    from acquisition.check.cluster import (
         ClusterOptions,
         connect,
         jobqueue_cluster,
@@ -97,7 +97,7 @@ def open_cluster(args: argparse.Namespace) -> Any:
     )
 
     if args.scheduler and args.cluster:
-        from acquisition.batch_cluster import ClusterError
+        from acquisition.check.cluster import ClusterError
 
         raise ClusterError("give either --scheduler or --cluster, not both")
     if args.scheduler:
@@ -111,16 +111,16 @@ def open_cluster(args: argparse.Namespace) -> Any:
     if args.workers == 0:
         return None
     if args.workers is not None and args.workers < 0:
-        from acquisition.batch_cluster import ClusterError
+        from acquisition.check.cluster import ClusterError
 
         raise ClusterError(f"--workers {args.workers}: give 0 or more")
     return local_cluster(args.workers or machine_workers())
 
 
 def to_session_checks(sessions: list[Any]) -> list[Any]:
-    """Dataset outcomes as :class:`acquisition.report.SessionCheck` (the per-session report:
+    """Dataset outcomes as :class:`acquisition.check.report.SessionCheck` (the per-session report:
     tables, verdicts, plots); the method records are the same objects."""
-    from acquisition.report import SessionCheck
+    from acquisition.check.report import SessionCheck
 
     return [SessionCheck(s.name, s.arm_m, s.refracted_fraction, s.methods, s.warnings,
                          s.online_verdict, s.limits) for s in sessions]
@@ -129,9 +129,11 @@ def to_session_checks(sessions: list[Any]) -> list[Any]:
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
 
-    from acquisition.batch import CheckSettings, cached_session, run_distributed, run_serial
-    from acquisition.batch_cluster import ClusterError
-    from acquisition.batch_plan import (
+    from acquisition.check.cache import ResultsCache, default_cache_dir
+    from acquisition.check.cluster import ClusterError
+    from acquisition.check.dataset_report import Failure, write_dataset_report
+    from acquisition.check.engine import CheckSettings, cached_session, run_distributed, run_serial
+    from acquisition.check.plan import (
         DatasetError,
         find_duplicates,
         load_plan,
@@ -140,10 +142,8 @@ def run(args: argparse.Namespace) -> int:
         store_plan,
         unique_names,
     )
-    from acquisition.batch_progress import DatasetProgress
-    from acquisition.dataset_report import Failure, write_dataset_report
-    from acquisition.report import markdown_table, table_rows, write_report
-    from acquisition.results_cache import ResultsCache, default_cache_dir
+    from acquisition.check.progress import DatasetProgress
+    from acquisition.check.report import markdown_table, table_rows, write_report
 
     console = Console(stderr=True, soft_wrap=True)
     if args.seeds < 1:

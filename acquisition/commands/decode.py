@@ -235,7 +235,7 @@ def decode_session(path: Path, out_dir: Path, calibration: Path | None = None, *
     ``recorded_calibration`` is False (metadata H). Raises MissingCalibration when
     the session has no calibration and ``calibration`` is None; SessionFileError for
     unreadable files."""
-    from rlff.session_format import CALIBRATION_ATTACHMENT, read_session
+    from rlff.session import CALIBRATION_ATTACHMENT, read_session
 
     contents = read_session(path)
     if camera_calibration is None and recorded_calibration:

@@ -14,9 +14,9 @@ from rich.markup import escape
 
 from acquisition.config import load_config
 from acquisition.exitcodes import EXIT_ABORTED, EXIT_INTERRUPTED, EXIT_OK, console
-from acquisition.live import parse_host_port
+from acquisition.live.server import parse_host_port
 from acquisition.progress import make_progress, plural
-from acquisition.quality import quality_plan_for
+from acquisition.quality.check import quality_plan_for
 from acquisition.session import SessionRuntime, run_session
 
 COMMAND = "run"

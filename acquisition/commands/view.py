@@ -8,8 +8,8 @@ from pathlib import Path
 from typing import Any
 
 from acquisition.exitcodes import EXIT_CONFIG, EXIT_OK, console
-from acquisition.live import LiveError, parse_host_port
-from acquisition.live_replay import SessionPlayer
+from acquisition.live.replay import SessionPlayer
+from acquisition.live.server import LiveError, parse_host_port
 
 COMMAND = "view"
 

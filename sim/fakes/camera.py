@@ -173,7 +173,7 @@ class _Replay:
         if path.is_dir():
             files = sorted(p for p in path.iterdir() if p.suffix.lower() in (".lfr", ".lfp"))
             return _Replay([(p.name, p.read_bytes(), None) for p in files], None)
-        from rlff import session_format as sf
+        from rlff import session as sf
 
         session = sf.read_session(path)
         items = []

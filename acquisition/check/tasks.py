@@ -7,7 +7,7 @@ A capture task decodes into one light-field buffer per worker process (so a work
 full-size light field at a time) and returns only what SfM and the report need
 (:class:`CaptureResult`: the RLFFs, the SfM features per method, the views the SfM cameras
 look through as 8-bit images); it never raises for a bad capture (the reason is in
-``error``). With a cache (:mod:`acquisition.results_cache`) a capture whose LFR, calibration
+``error``). With a cache (:mod:`acquisition.check.cache`) a capture whose LFR, calibration
 and feature settings were analysed before is read back instead of decoded, and an SfM run
 whose captures, poses, method and options were seen before is read back instead of re-run.
 """
@@ -28,11 +28,11 @@ from typing import Any
 
 import numpy as np
 
-from acquisition.dataset_report import MethodOutcome
-from acquisition.report import method_result
-from acquisition.results_cache import ResultsCache, canonical_json, entry_key
-from acquisition.verdict import GeometryLimits
-from rlff import session_format as sf
+from acquisition.check.cache import ResultsCache, canonical_json, entry_key
+from acquisition.check.dataset_report import MethodOutcome
+from acquisition.check.report import method_result
+from acquisition.quality.verdict import GeometryLimits
+from rlff import session as sf
 from rlff.analysis import AnalysisSettings, analyse_lfr
 from rlff.calib.result import CalibrationResult
 from rlff.features import RLFFSet
@@ -317,7 +317,7 @@ def options_dict(options: SfmOptions) -> dict[str, Any]:
 
 def run_sfm(job: SfmJob, used: list[CaptureResult], arm: list[Pose],
             export_to: Path | None) -> MethodOutcome:
-    """One method on the captures ``used`` (:func:`acquisition.report.method_result`: SfM
+    """One method on the captures ``used`` (:func:`acquisition.check.report.method_result`: SfM
     over the seeds, metrics, verdicts) and the first run's COLMAP export (blocks: seconds per
     seed); raises SfmError / SfmFeatureError."""
     frames = [c.features[job.method] for c in used]

@@ -4,7 +4,7 @@
 Panels: 3D (frame ``base``: planned path and frusta, arm pose, SfM points and poses), Image
 (the preview with its calibration), Log (events and quality decisions), Plot (per-capture
 quality figures) and a Table of the latest ``/quality/status``. Regenerate with
-``python -m acquisition.live_layout > configs/foxglove_layout.json``.
+``python -m acquisition.live.layout > configs/foxglove_layout.json``.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import json
 
 import foxglove.layouts as fl
 
-from acquisition.live import TOPIC_CALIBRATION, TOPIC_LOG, TOPIC_PLAN
+from acquisition.live.server import TOPIC_CALIBRATION, TOPIC_LOG, TOPIC_PLAN
 from rlff import session as S
 
 

@@ -2,7 +2,7 @@
 per-session table, duplicates and failures with their reasons.
 
 Files written into the report folder (next to the per-session report of
-:mod:`acquisition.report` and the COLMAP models under ``colmap/``):
+:mod:`acquisition.check.report` and the COLMAP models under ``colmap/``):
 
 * ``dataset.md`` / ``dataset.html`` — Table I (per method: sessions converged, sessions whose
   geometric verdict is good, and mean ± sd
@@ -26,8 +26,8 @@ from pathlib import Path
 
 import numpy as np
 
-from acquisition.report import MethodResult
-from acquisition.verdict import GeometryLimits
+from acquisition.check.report import MethodResult
+from acquisition.quality.verdict import GeometryLimits
 
 TABLE1 = ("features_per_image", "putative_per_image", "inliers_per_image",
           "putative_match_ratio", "precision", "matching_score", "n_points3d", "track_length")

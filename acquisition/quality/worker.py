@@ -3,8 +3,8 @@
 :func:`analyse_capture` turns one capture's LFR bytes, through the one per-capture analysis
 :func:`rlff.analysis.analyse_lfr` that ``check`` uses too, into everything the closed loop
 needs to judge the picture and to register it (the SfM features of the chosen method), without
-touching
-the COLMAP model (that stays in the main process, see :mod:`acquisition.quality`). It runs in a
+touching the COLMAP model (that stays in the main process, see :mod:`acquisition.quality.check`).
+It runs in a
 ``concurrent.futures.ProcessPoolExecutor`` whose workers were started with
 :func:`init_worker`, so the calibration archive (white images, several MB) crosses the process
 boundary once per worker, not once per capture.

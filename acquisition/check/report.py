@@ -27,14 +27,14 @@ import yaml  # noqa: E402
 
 from acquisition.camera_calibration import recorded_camera_pose, session_calibration  # noqa: E402
 from acquisition.config import QualitySection  # noqa: E402
-from acquisition.verdict import (  # noqa: E402
+from acquisition.quality.verdict import (  # noqa: E402
     CaptureVerdict,
     GeometryLimits,
     judge_geometry,
     residuals_for,
     session_verdict,
 )
-from rlff import session_format as sf  # noqa: E402
+from rlff import session as sf  # noqa: E402
 from rlff.analysis import AnalysisSettings, analyse_lfr  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
 from rlff.lytro.calibration import CalibrationStore  # noqa: E402
@@ -171,7 +171,7 @@ def method_result(frames: list[FrameFeatures], arm: list[Pose],
     the geometric verdict per capture of the first run. Returns the result and the first
     run's reconstruction (for an export). Blocks: seconds per seed; raises SfmError /
     SfmFeatureError when SfM cannot run. Used by :func:`check_session` and by the batch
-    ``check`` (:mod:`acquisition.batch_tasks`), so both give the same figures."""
+    ``check`` (:mod:`acquisition.check.tasks`), so both give the same figures."""
     res = reconstruct(frames, options)
     m = scene_metrics(res)
     traj = res.trajectory()

@@ -92,7 +92,7 @@ def local_cluster(n_workers: int, memory_limit: int | None = None) -> Cluster:
             cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                                    memory_limit=limit, dashboard_address=":0",
                                    silence_logs=50, env=dict(WORKER_ENV),
-                                   preload=["acquisition.batch_worker"])
+                                   preload=["acquisition.check.worker"])
         client = Client(cluster)
     except (RuntimeError, OSError, TimeoutError) as e:
         raise ClusterError(f"cannot start a local Dask cluster of {n_workers} workers: "

@@ -4,18 +4,18 @@ Data flow (the arm never waits unless ``quality.max_wait_s`` > 0):
 
 1. :meth:`QualityChecker.after_capture` (orchestrator thread) hands the LFR bytes to a
    ``ProcessPoolExecutor`` (``quality.workers`` processes) that decodes, checks the picture
-   (saturation, sharpness) and extracts features (:mod:`acquisition.quality_worker`).
+   (saturation, sharpness) and extracts features (:mod:`acquisition.quality.worker`).
 2. One SfM thread takes the finished analyses in capture order and registers each good view
    into the current COLMAP model (:class:`rlff.sfm.IncrementalSfM`, continuing the model).
 3. Whenever the orchestrator calls in, finished verdicts are published
    (``recorder.record_quality``, schema ``rlff.QualityStatus``, plus progress notes) and the
-   policies of :mod:`acquisition.quality` decide: ``recapture`` a picture that failed
+   policies of :mod:`acquisition.quality.check` decide: ``recapture`` a picture that failed
    (few features, saturated, blurred; shorter shutter when saturated), ``insert`` a view
    half-way between the last registered pose and one that did not register, or ``stop`` when
    ``stop_when_registered`` captures are registered (and the error target is met).
-4. The geometric verdict (:mod:`acquisition.verdict`): a capture passes only if it registered
-   and its SfM pose agrees with the arm's within ``quality.max_pose_residual_mm`` / ``_deg``
-   and its reprojection error within ``quality.max_reprojection_px``; a capture that
+4. The geometric verdict (:mod:`acquisition.quality.verdict`): a capture passes only if it
+   registered and its SfM pose agrees with the arm's within ``quality.max_pose_residual_mm``
+   / ``_deg`` and its reprojection error within ``quality.max_reprojection_px``; a capture that
    registered but disagrees is re-captured like a bad picture. When the session ends
    (:meth:`QualityChecker.close`) every verdict is recomputed against the final model and a
    session verdict (good, or bad with the reasons) is published on ``/quality/status``
@@ -34,11 +34,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from acquisition.config import ConfigError, QualitySection, SessionConfig
-from acquisition.live_sfm import SfmSnapshot, sfm_snapshot
+from acquisition.live.sfm import SfmSnapshot, sfm_snapshot
 from acquisition.orchestrator import ProgressSink, QualityAction
-from acquisition.quality_worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
-from acquisition.recorder import SessionRecorder
-from acquisition.verdict import (
+from acquisition.quality.verdict import (
     CaptureVerdict,
     GeometryLimits,
     SessionVerdict,
@@ -46,6 +44,8 @@ from acquisition.verdict import (
     residuals_for,
     session_verdict,
 )
+from acquisition.quality.worker import AnalysisJob, CaptureAnalysis, analyse_capture, init_worker
+from acquisition.recorder import SessionRecorder
 from drivers.base import ArmState, CapturedFile
 from rlff.calib.result import CalibrationResult
 from rlff.geometry import Pose

@@ -22,7 +22,7 @@ from foxglove.websocket import (
     ServerListener,
 )
 
-from acquisition.live import LiveView
+from acquisition.live.server import LiveView
 from rlff import session as S
 from rlff.geometry import Pose
 

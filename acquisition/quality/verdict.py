@@ -9,8 +9,8 @@ residual, deg). A capture passes only if it is
 registered, its translation and rotation residuals are within ``quality.max_pose_residual_mm``
 / ``quality.max_pose_residual_deg`` and the mean reprojection error of its observations within
 ``quality.max_reprojection_px``; an unregistered capture has failed. Limits fail closed: NaN is
-never within them. Used on-line (:mod:`acquisition.quality`) and by ``check``
-(:mod:`acquisition.report`).
+never within them. Used on-line (:mod:`acquisition.quality.check`) and by ``check``
+(:mod:`acquisition.check.report`).
 """
 
 from __future__ import annotations

@@ -1,7 +1,8 @@
 """Running ``check`` over a dataset: capture tasks, then SfM tasks per session, on a Dask
-cluster or in-process; results gathered into :class:`~acquisition.dataset_report.SessionOutcome`.
+cluster or in-process; results gathered into
+:class:`~acquisition.check.dataset_report.SessionOutcome`.
 
-:func:`run_serial` runs every task of the session plans (:mod:`acquisition.batch_plan`) here,
+:func:`run_serial` runs every task of the session plans (:mod:`acquisition.check.plan`) here,
 one after another (``--workers 0``); :func:`run_distributed` runs them on a
 ``distributed.Client``: capture tasks as they fit, then it submits a session's SfM tasks (one
 per method) as soon as its captures are done, with priority, so finished sessions free their
@@ -20,8 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from acquisition.batch_plan import SessionPlan
-from acquisition.batch_tasks import (
+from acquisition.check.dataset_report import Failure, SessionOutcome
+from acquisition.check.plan import SessionPlan
+from acquisition.check.tasks import (
     CaptureJob,
     SfmJob,
     SfmTaskResult,
@@ -30,7 +32,6 @@ from acquisition.batch_tasks import (
     options_dict,
     sfm_task,
 )
-from acquisition.dataset_report import Failure, SessionOutcome
 from rlff.sfm import SfmOptions
 
 FAILED = ("error", "cancelled")  #: future states of a task that will not deliver a result
@@ -41,7 +42,7 @@ ProgressFn = Callable[[str, str], None]  #: (kind "capture" | "session", session
 class CheckSettings:
     """What ``check`` computes. ``rlff_mode`` and ``refracted`` are feature settings (in the
     capture cache key; ``refracted`` None: each session's recorded
-    ``quality.rlff_refracted``, as :func:`acquisition.report.check_session`); the methods,
+    ``quality.rlff_refracted``, as :func:`acquisition.check.report.check_session`); the methods,
     SfM ``options`` and ``seeds`` only in the SfM key, so changing them reuses every analysed
     capture."""
 

@@ -20,10 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from acquisition.camera_calibration import recorded_camera_pose, session_calibration
-from acquisition.report import recorded_online_verdict, recorded_quality
-from acquisition.results_cache import ResultsCache
-from acquisition.verdict import GeometryLimits
-from rlff import session_format as sf
+from acquisition.check.cache import ResultsCache
+from acquisition.check.report import recorded_online_verdict, recorded_quality
+from acquisition.quality.verdict import GeometryLimits
+from rlff import session as sf
 from rlff.geometry import Pose
 
 GLOB_CHARS = frozenset("*?[")

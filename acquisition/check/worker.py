@@ -1,4 +1,4 @@
-"""Dask worker preload for ``check``'s local cluster (``preload=["acquisition.batch_worker"]``).
+"""Dask worker preload for ``check``'s local cluster (``preload=["acquisition.check.worker"]``).
 
 Ctrl-C in the terminal reaches every process of the group; the ``check`` process handles it
 (cancels, stops the cluster, says how to continue). Worker processes ignore SIGINT, so they do
