@@ -12,16 +12,7 @@ from rlff.geometry import Pose
 from rlff.lytro.calibration import CalibrationStore
 from sim.world.scene import SceneSettings
 from sim.world.simworld import SimWorld
-
-SCENE = {
-    "seed": 3,
-    "planes": [{"center_m": [0.4, 0.0, 0.0], "size_m": [1.2, 1.2],
-                "texture": {"kind": "blobs", "feature_size_m": 0.02}}],
-    "refractive_objects": [{"kind": "toric_lens", "center_m": [0.4, 0.0, 0.2],
-                            "aperture_radius_m": 0.04, "f1_m": 0.3, "f2_m": 0.6}],
-    "lenslet": {"width_px": 960, "height_px": 672, "focal_length_m": 1.87e-3,
-                "calibration_steps": [[0, 0]], "lens_pitch_m": 1e-5, "mla_distance_m": 2.03e-5},
-}
+from tests.test_quality import SCENE  # the small refractive scene of the quality tests
 
 
 @pytest.fixture(scope="module")
