@@ -133,6 +133,9 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=0, metavar="K",
                     help="only time 1 vs 2 workers, K alternating pairs (less drift from a "
                     "changing machine load), then stop")
+    ap.add_argument("--sensor", default="960x672", metavar="WxH",
+                    help="simulated sensor size of the sessions (960x672: every capture "
+                    "registers; smaller sensors no longer reconstruct)")
     ap.add_argument("--full-size", action="store_true",
                     help="also time one full-size Illum capture (slow)")
     args = ap.parse_args()
@@ -143,7 +146,8 @@ def main() -> None:
         from tests.batch_fixtures import make_sessions
 
         t0 = time.perf_counter()
-        make_sessions(data, args.sessions, args.captures)
+        w, h = (int(v) for v in args.sensor.split("x"))
+        make_sessions(data, args.sessions, args.captures, lenslet_px=(w, h))
         print(f"recorded {args.sessions} sessions x {args.captures} captures in "
               f"{time.perf_counter() - t0:.1f} s")
     files = session_paths([data])
