@@ -110,7 +110,7 @@ class Verdict:
         err = "" if math.isnan(self.pose_residual_mm) else \
             f", residual {self.pose_residual_mm:.1f} mm {self.pose_residual_deg:.2f} deg"
         reg = "registered" if self.registered else "NOT registered"
-        return (f"check pose {a.pose_index}/{a.attempt}: {reg}, {a.n_rlff} RLFF "
+        return (f"check pose {a.pose_index + 1} attempt {a.attempt}: {reg}, {a.n_rlff} RLFF "
                 f"({100 * a.refracted_fraction if a.n_rlff else 0:.0f}% refracted){err}, "
                 f"lag {self.lag_s:.1f} s, queue {self.queue_length}"
                 + ("" if self.passed else f" - {self.reason}")

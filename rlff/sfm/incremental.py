@@ -104,6 +104,7 @@ class IncrementalSfM:
         self.pair_stats: dict[tuple[int, int], PairStats] = {}
         self.statuses: list[ViewStatus] = []
         self._pipeline_options = pipeline_options(options)
+        self._quiet = options.quiet
         set_quiet(options.quiet)
         pycolmap.set_random_seed(options.seed)
 
@@ -149,6 +150,8 @@ class IncrementalSfM:
         o.refine_principal_point = False
         o.refine_extra_params = False
         o.refine_sensor_from_rig = False
+        o.print_summary = not self._quiet
+        set_quiet(self._quiet)  # glog's level is process-wide; another model may have changed it
         pycolmap.bundle_adjustment(self.reconstruction, o)
         return time.perf_counter() - t0
 
