@@ -116,6 +116,25 @@ def test_online_check_publishes_status_per_capture(make_sim_config, tmp_path, pi
     assert last["model_n_frames"] == 5 and 0 < last["reprojection_error_px"] < 2.0
     assert 0 <= last["trajectory_error_mm"] < 30.0  # 30 mm steps; mono scale is fitted
     assert s.decisions == []
+    assert_messages_match_schema(s.quality, "rlff.QualityStatus")
+
+
+def assert_messages_match_schema(messages: list[dict], schema_name: str) -> None:
+    """Every declared field has its declared JSON type (a NaN must be left out, not null)."""
+    from rlff.session import SCHEMAS
+
+    kinds = {"number": (int, float), "integer": (int,), "string": (str,), "boolean": (bool,),
+             "object": (dict,), "array": (list,)}
+    props = SCHEMAS[schema_name]["properties"]
+    bad = [(n, k, v) for n, m in enumerate(messages) for k, v in m.items() if k in props
+           and (not isinstance(v, kinds[props[k]["type"]])
+                or (props[k]["type"] in ("number", "integer") and isinstance(v, bool)))]
+    assert not bad, bad
+
+
+def test_the_schema_check_catches_a_null_number():
+    with pytest.raises(AssertionError):
+        assert_messages_match_schema([{"trajectory_error_mm": None}], "rlff.QualityStatus")
 
 
 def test_saturated_capture_is_recaptured_with_shorter_shutter(make_sim_config, tmp_path,
