@@ -14,19 +14,9 @@ from acquisition.cli import main
 from rlff.lytro.container import LfrFormatError, LfrSection, read_lfr, verify_lfr
 from rlff.lytro.container_write import encode_lfr
 from rlff.lytro.metadata import MetadataError, parse_frame_metadata
+from tests.test_fuzz_lfr import META
 
-GOOD_META: dict[str, Any] = {
-    "image": {"width": 16, "height": 12,
-              "pixelPacking": {"bitsPerPixel": 10, "endianness": "little"},
-              "pixelFormat": {"black": {"r": 64, "gr": 64, "gb": 64, "b": 64},
-                              "white": {"r": 1023, "gr": 1023, "gb": 1023, "b": 1023}},
-              "mosaic": {"tile": "r,gr:gb,b", "upperLeftPixel": "gr"}},
-    "devices": {"sensor": {"pixelPitch": 1.4e-6},
-                "mla": {"lensPitch": 2e-05, "rotation": -0.00055,
-                        "sensorOffset": {"x": 1e-6, "y": -1e-6, "z": 2.5e-5}},
-                "lens": {"focalLength": 0.01, "zoomStep": 100, "focusStep": 200}},
-    "camera": {"model": "ILLUM"},
-}
+GOOD_META: dict[str, Any] = META  # the fuzz suite's minimal valid frame metadata
 
 
 def _lfr(toc_frame: dict[str, Any], sections: list[LfrSection]) -> bytes:
