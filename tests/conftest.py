@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -56,3 +58,19 @@ def make_sim_config(tmp_path: Path):
         return parse_config(sim_config(tmp_path, **sections))
 
     return make
+
+
+@pytest.fixture
+def box_factory() -> Iterator[Any]:
+    """Fake serial sync boxes on ptys, ``make(clock, **faults)``; stopped after the test."""
+    from sim.emulators.fake_sync_box import FakeSyncBox
+
+    boxes: list[Any] = []
+
+    def make(clock: Any, **kwargs: Any) -> Any:
+        box = FakeSyncBox(clock, **kwargs).start()
+        boxes.append(box)
+        return box
+    yield make
+    for box in boxes:
+        box.stop()

@@ -17,20 +17,13 @@ from tests.conftest import REPO_ROOT, sim_config
 
 pytest.importorskip("rtde_control")
 
-from tests.ur_fixtures import next_loopback_host  # noqa: E402
+from tests.ur_fixtures import cli_ur_emulator  # noqa: E402
 
 CLI = [sys.executable, "-m", "acquisition.cli"]
 
 
 def test_cli_session_with_ur_emulator_and_emulated_illum(tmp_path):
-    host = next_loopback_host()
-    emu = subprocess.Popen([*CLI, "emulate", "ur", "--host", host, "--max-frequency", "125"],
-                           cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    try:
-        assert emu.stdout is not None
-        line = emu.stdout.readline()
-        assert f"listening on {host}" in line, line + (emu.stderr.read() if emu.stderr else "")
+    with cli_ur_emulator() as host:
         cfg = sim_config(tmp_path, trajectory={"n_poses": 3})
         cfg["arm"] = {**cfg["arm"], "type": "ur", "host": host, "rtde_frequency_hz": 100.0}
         cfg["arm"].pop("poll_period_s")
@@ -45,9 +38,6 @@ def test_cli_session_with_ur_emulator_and_emulated_illum(tmp_path):
                              capture_output=True, text=True, timeout=180)
         assert run.returncode == 0, run.stderr
         assert time.monotonic() - t0 < 180
-    finally:
-        emu.terminate()
-        emu.wait(timeout=20)
     s = sf.read_session(next(out.glob("*.mcap")))
     assert s.captured_pose_indices() == {0, 1, 2}
     assert s.metadata[sf.SESSION_METADATA]["arm_type"] == "ur"

@@ -4,7 +4,6 @@ driver errors, shell arguments are quoted, device names match exactly, downloads
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -16,26 +15,12 @@ from drivers.clock import ManualClock
 from drivers.errors import CameraError, CardFull, DownloadInterrupted, SyncBoxError
 from drivers.illum.camera import IllumSettings, shell_command
 from drivers.sync_box.box import SerialSyncBox, SerialSyncSettings, fit_clock
-from sim.emulators.fake_sync_box import FakeSyncBox
 from tests.test_illum import adb_key, camera, rig  # noqa: F401 - adb_key is a fixture
 
 MS = 1_000_000
 
 
 # ---- sync box (items 5 and 12) --------------------------------------------------------------
-@pytest.fixture
-def fake_box() -> Iterator[Any]:
-    boxes: list[FakeSyncBox] = []
-
-    def make(clock: Any, **kwargs: Any) -> FakeSyncBox:
-        box = FakeSyncBox(clock, **kwargs).start()
-        boxes.append(box)
-        return box
-    yield make
-    for box in boxes:
-        box.stop()
-
-
 def _sync(port: str, clock: Any, **overrides: Any) -> SerialSyncBox:
     s = SerialSyncSettings(type="serial", port=port, boot_wait_s=0.1, reply_timeout_s=0.2,
                            ping_count=4, **overrides)
@@ -53,17 +38,17 @@ def _mangle_pings(reply: str):
 
 
 @pytest.mark.parametrize("reply", ["-5", "abc", "5 6", str(10**30), "1e9", "0x10", ""])
-def test_garbage_ping_replies_raise_sync_box_error(fake_box: Any, reply: str) -> None:
+def test_garbage_ping_replies_raise_sync_box_error(box_factory: Any, reply: str) -> None:
     clock = ManualClock()
-    box = fake_box(clock)
+    box = box_factory(clock)
     box.mangle = _mangle_pings(reply)
     with pytest.raises(SyncBoxError):
         _sync(box.port, clock).connect()
 
 
-def test_negative_box_times_never_reach_a_clock_fit(fake_box: Any) -> None:
+def test_negative_box_times_never_reach_a_clock_fit(box_factory: Any) -> None:
     clock = ManualClock()
-    box = fake_box(clock)
+    box = box_factory(clock)
     sync = _sync(box.port, clock)
     with sync:
         box.mangle = lambda line: (f"P {line.split()[1]} -{line.split()[2]}"
@@ -72,9 +57,9 @@ def test_negative_box_times_never_reach_a_clock_fit(fake_box: Any) -> None:
             sync.resync()
 
 
-def test_garbage_trigger_ack_raises_sync_box_error(fake_box: Any) -> None:
+def test_garbage_trigger_ack_raises_sync_box_error(box_factory: Any) -> None:
     clock = ManualClock()
-    box = fake_box(clock)
+    box = box_factory(clock)
     sync = _sync(box.port, clock)
     with sync:
         box.mangle = lambda line: "OK T notanumber" if line.startswith("OK T") else line
@@ -82,9 +67,9 @@ def test_garbage_trigger_ack_raises_sync_box_error(fake_box: Any) -> None:
             sync.trigger()
 
 
-def test_garbage_flash_lines_are_ignored(fake_box: Any) -> None:
+def test_garbage_flash_lines_are_ignored(box_factory: Any) -> None:
     clock = ManualClock()
-    box = fake_box(clock)
+    box = box_factory(clock)
     sync = _sync(box.port, clock)
     with sync:
         sync.arm_trigger()
@@ -95,9 +80,9 @@ def test_garbage_flash_lines_are_ignored(fake_box: Any) -> None:
 
 
 @pytest.mark.parametrize("drift_ppm", [5_000.0, -2_000.0])
-def test_clock_fit_outside_physical_bounds_is_refused(fake_box: Any, drift_ppm: float) -> None:
+def test_clock_fit_outside_physical_bounds_is_refused(box_factory: Any, drift_ppm: float) -> None:
     clock = ManualClock()
-    box = fake_box(clock, drift_ppm=drift_ppm)
+    box = box_factory(clock, drift_ppm=drift_ppm)
     sync = _sync(box.port, clock, ping_interval_s=0.5)
     with pytest.raises(SyncBoxError, match="ppm"):
         sync.connect()

@@ -19,19 +19,13 @@ from tests.conftest import REPO_ROOT, sim_config
 
 pytest.importorskip("rtde_control")
 
-from tests.ur_fixtures import next_loopback_host  # noqa: E402
+from tests.ur_fixtures import cli_ur_emulator  # noqa: E402
 
 CLI = [sys.executable, "-m", "acquisition.cli"]
 
 
 def test_ur_emulator_with_simulated_camera_records_the_moves(tmp_path):
-    host = next_loopback_host()
-    emu = subprocess.Popen([*CLI, "emulate", "ur", "--host", host, "--max-frequency", "125"],
-                           cwd=REPO_ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True)
-    try:
-        assert emu.stdout is not None
-        assert "listening" in emu.stdout.readline()
+    with cli_ur_emulator() as host:
         cfg = sim_config(tmp_path, trajectory={"n_poses": 3})
         cfg["arm"] = {**cfg["arm"], "type": "ur", "host": host, "rtde_frequency_hz": 100.0,
                       "speed_m_s": 0.15}
@@ -44,9 +38,6 @@ def test_ur_emulator_with_simulated_camera_records_the_moves(tmp_path):
         run = subprocess.run([*CLI, "run", str(path), "--out", str(out)], cwd=REPO_ROOT,
                              capture_output=True, text=True, timeout=180)
         assert run.returncode == 0, run.stderr
-    finally:
-        emu.terminate()
-        emu.wait(timeout=20)
     session = next(out.glob("*.mcap"))
     assert sf.read_session(session).captured_pose_indices() == {0, 1, 2}
     with session.open("rb") as f:

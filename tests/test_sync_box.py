@@ -2,17 +2,15 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
 import pytest
 
-from drivers.clock import Clock, ManualClock, SystemClock
+from drivers.clock import ManualClock, SystemClock
 from drivers.errors import SyncBoxError
 from drivers.registry import SYNC_BOXES, BuildContext
 from drivers.sync_box.box import SerialSyncBox, SerialSyncSettings, fit_clock
-from sim.emulators.fake_sync_box import FakeSyncBox
 
 MS = 1_000_000
 
@@ -25,19 +23,6 @@ def settings(port: str, **overrides: Any) -> SerialSyncSettings:
 @pytest.fixture
 def manual_clock() -> ManualClock:
     return ManualClock()
-
-
-@pytest.fixture
-def box_factory() -> Iterator[Any]:
-    boxes: list[FakeSyncBox] = []
-
-    def make(clock: Clock, **kwargs: Any) -> FakeSyncBox:
-        box = FakeSyncBox(clock, **kwargs).start()
-        boxes.append(box)
-        return box
-    yield make
-    for box in boxes:
-        box.stop()
 
 
 def test_exposure_time_error_below_1ms_on_the_real_clock(box_factory: Any) -> None:

@@ -38,3 +38,26 @@ def ur_arm_on_emulator(tmp_path: Any) -> Iterator[Arm]:
         cfg["arm"].pop("poll_period_s")
         settings = parse_config(cfg).arm
         yield ARMS.build(settings, BuildContext(clock=SystemClock()))
+
+
+@contextmanager
+def cli_ur_emulator() -> Iterator[str]:
+    """`rlff-capture emulate ur` on a fresh loopback address (as a lab user starts it); yields
+    the host, and stops the emulator on exit."""
+    import subprocess
+    import sys
+
+    from tests.conftest import REPO_ROOT
+
+    host = next_loopback_host()
+    emu = subprocess.Popen([sys.executable, "-m", "acquisition.cli", "emulate", "ur", "--host",
+                            host, "--max-frequency", "125"], cwd=REPO_ROOT,
+                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert emu.stdout is not None
+        line = emu.stdout.readline()
+        assert f"listening on {host}" in line, line + (emu.stderr.read() if emu.stderr else "")
+        yield host
+    finally:
+        emu.terminate()
+        emu.wait(timeout=20)

@@ -24,6 +24,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import yaml  # noqa: E402
+from matplotlib.figure import Figure  # noqa: E402
 
 from acquisition.camera_calibration import recorded_camera_pose, session_calibration  # noqa: E402
 from acquisition.config import QualitySection  # noqa: E402
@@ -287,6 +288,14 @@ def markdown_table(rows: list[dict[str, object]]) -> str:
     return _table(COLUMNS, rows)
 
 
+def _save(fig: Figure, path: Path) -> Path:
+    """Lay out, write (PNG, 110 dpi) and close a report figure; returns ``path``."""
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def plot_trajectory(check: SessionCheck, path: Path) -> Path:
     """Top view of arm vs estimated (aligned) centres per method, and per-frame errors."""
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.5))
@@ -304,10 +313,7 @@ def plot_trajectory(check: SessionCheck, path: Path) -> Path:
             title="per-frame error vs arm")
     ax2.grid(alpha=0.3)
     ax2.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_residuals(check: SessionCheck, path: Path) -> Path:
@@ -328,10 +334,7 @@ def plot_residuals(check: SessionCheck, path: Path) -> Path:
     for a in (ax, ax2):
         a.grid(alpha=0.3)
         a.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def plot_cumulative_histogram(checks: list[SessionCheck], path: Path) -> Path:
@@ -349,10 +352,7 @@ def plot_cumulative_histogram(checks: list[SessionCheck], path: Path) -> Path:
            title="Images incorporated vs refracted-feature ratio")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return _save(fig, path)
 
 
 def write_report(checks: list[SessionCheck], out_dir: str | Path) -> Path:

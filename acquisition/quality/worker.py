@@ -14,11 +14,11 @@ Everything returned is plain data (numpy arrays, dataclasses) so it pickles back
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from rlff.analysis import AnalysisSettings, analyse_lfr
+from rlff.analysis import AnalysisSettings, FrameAnalysis, analyse_lfr
 from rlff.calib.result import CalibrationResult
 from rlff.features import RLFFSet
 from rlff.lytro.calibration import CalibrationStore
@@ -81,6 +81,12 @@ class CaptureAnalysis:
         return self.n_refracted / self.n_rlff if self.n_rlff else float("nan")
 
 
+#: the figures a capture analysis takes over from :class:`rlff.analysis.FrameAnalysis` as they
+#: are (every field both have, except the per-method features and the RLFF set)
+FRAME_FIGURES = tuple(sorted({f.name for f in fields(CaptureAnalysis)}
+                             & {f.name for f in fields(FrameAnalysis)} - {"features", "rlff"}))
+
+
 def init_worker(calibration_tar: bytes | None,
                 camera_calibration: CalibrationResult | None = None) -> None:
     """Process-pool initializer: remember the camera's calibration archive (caldata tar) and
@@ -120,9 +126,7 @@ def analyse_capture(job: AnalysisJob, keep_rlff: bool = False) -> CaptureAnalysi
                     calibration=_CAMERA_CALIBRATION)
     features = r.features.get(job.method)
     return CaptureAnalysis(
-        job.pose_index, job.attempt, job.role, n_rlff=r.n_rlff, n_refracted=r.n_refracted,
-        n_keypoints=features.views[0].n if features is not None else 0,
-        saturated_fraction=r.saturated_fraction, sharpness=r.sharpness, decode_s=r.decode_s,
-        extract_s=r.extract_s, error=r.error, features=features,
-        rlff=r.rlff if keep_rlff and not r.error else None, h_check=r.h_check,
-        h_check_message=r.h_check_message)
+        job.pose_index, job.attempt, job.role,
+        n_keypoints=features.views[0].n if features is not None else 0, features=features,
+        rlff=r.rlff if keep_rlff and not r.error else None,
+        **{name: getattr(r, name) for name in FRAME_FIGURES})
