@@ -114,6 +114,16 @@ class QualitySection(StrictModel):
     sfm_init_min_tri_angle_deg: float = Field(2.0, gt=0, le=90)
     sfm_init_min_num_inliers: int = Field(30, ge=5, le=1_000_000)
     sfm_abs_pose_min_num_inliers: int = Field(15, ge=5, le=1_000_000)
+    sfm_online: Literal["bounded", "remap"] = Field(
+        "bounded", description="how the on-line model grows: bounded = each capture matched "
+        "with the newest and the nearest captures, registered and refined locally, a global "
+        "refinement when the model grew by 10 % and the check is idle (work per capture does "
+        "not grow with the session); remap = matched with every capture and the whole model "
+        "re-mapped (the earlier method; cost grows with the session)")
+    sfm_window_captures: int = Field(6, ge=1, le=1000, description="bounded: newest captures "
+                                     "each capture is matched with")
+    sfm_neighbour_captures: int = Field(3, ge=0, le=1000, description="bounded: older captures "
+                                        "nearest to the arm pose it is also matched with")
     calibration_archive: Path | None = Field(
         None, description="caldata tar to decode with when the session records none")
 

@@ -7,6 +7,9 @@ Data flow (the arm never waits unless ``quality.max_wait_s`` > 0):
    (saturation, sharpness) and extracts features (:mod:`acquisition.quality.worker`).
 2. One SfM thread takes the finished analyses in capture order and registers each good view
    into the current COLMAP model (:class:`rlff.sfm.IncrementalSfM`, continuing the model).
+   With ``quality.sfm_online: bounded`` (the default) that work per capture does not grow
+   with the session; the global refinement it needs now and then (each 10 % of growth) runs
+   only when no capture is waiting (:attr:`QualityChecker.refinements` records each).
 3. Whenever the orchestrator calls in, finished verdicts are published
    (``recorder.record_quality``, schema ``rlff.QualityStatus``, plus progress notes) and the
    policies of :mod:`acquisition.quality.check` decide: ``recapture`` a picture that failed
@@ -50,11 +53,23 @@ from drivers.base import ArmState, CapturedFile
 from rlff.calib.result import CalibrationResult
 from rlff.geometry import Pose
 from rlff.metrics import running_trajectory_error
-from rlff.sfm import IncrementalSfM, SfmOptions
+from rlff.sfm import IncrementalSfM, OnlineOptions, SfmOptions
 
 #: captures the on-line geometric verdict fits its Sim3 on (the newest), so its cost per
 #: capture does not grow with the session; the end-of-session verdict uses all of them
 ONLINE_WINDOW = 30
+
+
+@dataclass(frozen=True)
+class Refinement:
+    """One global refinement of the on-line model during the session: its size, the
+    captures queued for the check when it started (the check starts one only when none is)
+    and when it ended (those arrived meanwhile and waited for it), and its wall time."""
+
+    model_n_frames: int
+    queued_at_start: int
+    queued_at_end: int
+    elapsed_s: float
 
 
 @dataclass
@@ -134,6 +149,12 @@ def judge(analysis: CaptureAnalysis, q: QualitySection) -> tuple[bool, str]:
     return True, "ok"
 
 
+def online_options(q: QualitySection) -> OnlineOptions:
+    """How the on-line model grows; its global refinements are run by the check when idle."""
+    return OnlineOptions(q.sfm_online, q.sfm_window_captures, q.sfm_neighbour_captures,
+                         inline_global=False)
+
+
 def sfm_options(q: QualitySection) -> SfmOptions:
     return SfmOptions(seed=0, num_threads=q.num_threads,
                       init_min_tri_angle_deg=q.sfm_init_min_tri_angle_deg,
@@ -169,6 +190,7 @@ class QualityChecker:
         self._next_role = "planned"
         self._stopped = False
         self.sfm: IncrementalSfM | None = None
+        self.refinements: list[Refinement] = []  #: written by the SfM thread
         self._thread = threading.Thread(target=self._sfm_loop, name="quality-sfm", daemon=True)
         self._thread.start()
 
@@ -234,6 +256,7 @@ class QualityChecker:
                     self.recorder.record_sfm(item.sfm.points_m, item.sfm.poses,
                                              Pose.identity() if item.sfm.aligned_to_base
                                              else None)
+            item.sfm = None  # recorded; keeping every snapshot would grow as N^2
             if self.progress is not None:
                 self.progress.note(item.note())
 
@@ -250,7 +273,7 @@ class QualityChecker:
         everything: list[Verdict] = []
         in_model: list[Verdict] = []
         try:
-            self.sfm = IncrementalSfM(sfm_options(self.q))
+            self.sfm = IncrementalSfM(sfm_options(self.q), online=online_options(self.q))
             arm_poses: list[Pose] = []
             while (item := self._todo.get()) is not None:
                 future, arm_pose, t_submit = item
@@ -290,6 +313,11 @@ class QualityChecker:
                 analysis.features = None  # free memory; the model holds what it needs
                 v.lag_s = time.monotonic() - t_submit
                 self._done.put(v)
+                if self._todo.empty() and self.sfm.refinement_due:
+                    queued = self._todo.qsize()
+                    elapsed_s = self.sfm.refine_if_due()
+                    self.refinements.append(Refinement(v.model_n_frames, queued,
+                                                       self._todo.qsize(), elapsed_s))
             self._done.put(self._final(everything, in_model))
         except BaseException as e:  # surfaced in the orchestrator thread by _collect
             self._done.put(e)

@@ -21,10 +21,11 @@ from rlff.sfm.features import (
     ViewFeatures,
     frame_features,
 )
-from rlff.sfm.incremental import IncrementalSfM, ViewStatus
+from rlff.sfm.incremental import IncrementalSfM, OnlineOptions, ViewStatus
 from rlff.sfm.mapping import SfmError, SfmOptions, SfmResult, reconstruct
 
 __all__ = [
-    "METHODS", "FrameFeatures", "IncrementalSfM", "SfmError", "SfmFeatureError", "SfmOptions",
-    "SfmResult", "ViewFeatures", "ViewStatus", "frame_features", "reconstruct",
+    "METHODS", "FrameFeatures", "IncrementalSfM", "OnlineOptions", "SfmError",
+    "SfmFeatureError", "SfmOptions", "SfmResult", "ViewFeatures", "ViewStatus",
+    "frame_features", "reconstruct",
 ]
