@@ -16,6 +16,8 @@ global refinement lost most of the model's points (a degenerate young model coll
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -24,6 +26,26 @@ import numpy as np
 import pycolmap
 
 from rlff.sfm.database import FrameRecord, SfmDatabase
+
+
+def _load_libc() -> ctypes.CDLL | None:
+    name = ctypes.util.find_library("c")
+    try:
+        libc = ctypes.CDLL(name) if name else None
+    except OSError:
+        return None
+    return libc if libc is not None and hasattr(libc, "malloc_trim") else None
+
+
+_LIBC = _load_libc()
+
+
+def release_free_memory() -> None:
+    """Give the heap pages freed by a bundle adjustment back to the OS (glibc keeps them:
+    without this the process grows by ~0.4 MB per capture it never uses again); a no-op
+    where the C library has no ``malloc_trim``."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
 
 
 @dataclass(frozen=True)
@@ -129,6 +151,7 @@ class StreamingMapper:
             # filtering emptied the model: its geometry was degenerate (a young model from
             # a too-short baseline); a re-map from every capture starts it afresh
             self._remap()
+        release_free_memory()
         return time.perf_counter() - t0
 
     def is_registered(self, frame: FrameRecord) -> bool:
@@ -196,6 +219,7 @@ class StreamingMapper:
         mapper.iterative_local_refinement(
             o.ba_local_max_refinements, o.ba_local_max_refinement_change,
             self._mapper_options, o.get_local_bundle_adjustment(), o.get_triangulation(), ref)
+        release_free_memory()
         return True
 
     def _retry_pending(self) -> int:
