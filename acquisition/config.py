@@ -95,7 +95,8 @@ class QualitySection(StrictModel):
                                  "central view ([0, 1] grey); below: blurred; 0 = off")
     stop_max_error_mm: float | None = Field(
         None, gt=0, le=1e6, description="accuracy target for stop_when_registered: running mean "
-        "relative trajectory error vs the arm must be at most this")
+        "relative trajectory error vs the arm (over the newest 30 captures) must be at most "
+        "this")
     max_wait_s: float = Field(0.0, ge=0, le=3600, description="how long the loop may wait after a "
                               "capture for its check (0: never stall the arm; late "
                               "re-captures become inserted views at the failed pose)")

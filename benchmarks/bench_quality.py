@@ -1,12 +1,16 @@
 """The on-line quality check over a long session: does its cost per capture grow?
 
-Run: ``python benchmarks/bench_quality.py [--captures 200] [--seeds 2] [--period-s 1.0]``.
+Run: ``python benchmarks/bench_quality.py [--captures 200] [--path orbit|scan] [--seeds 2]
+[--period-s 1.0]``.
 
 1. Renders a long simulated session with the demo config's scene, sensor and method
-   (``configs/sim_demo.yaml``): a serpentine over the table, 10 mm steps along rows 0.39 m
-   long, rows 30 mm apart, camera looking down from 0.6 m, so later rows see what earlier
-   ones saw. Each capture is decoded and its features extracted as the check's workers do
-   (``--features FILE`` keeps them for the next run).
+   (``configs/sim_demo.yaml``), along one of two paths with about 10 mm between captures:
+   ``orbit`` (the default; the product's ``arc`` trajectory: one turn of radius 0.3 m,
+   0.55 m above the table's centre, aimed at it, so the end closes the loop) or ``scan``
+   (a serpentine looking straight down from 0.6 m, rows 0.39 m long and 30 mm apart: every
+   row sees what the earlier ones saw, so tracks grow with every row). Each capture is
+   decoded and its features extracted as the check's workers do (``--features FILE`` keeps
+   them for the next run).
 2. Feeds the features to the on-line model exactly as the check's SfM thread does
    (:func:`acquisition.quality.check.sfm_options` / ``online_options``), once with the
    bounded method and once with the earlier full re-map, side by side, per seed. Per capture
@@ -40,6 +44,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from acquisition.config import QualitySection, load_config  # noqa: E402
+from acquisition.live.sfm import sfm_snapshot  # noqa: E402
 from acquisition.quality.check import (  # noqa: E402
     ONLINE_WINDOW,
     judge,
@@ -48,6 +53,7 @@ from acquisition.quality.check import (  # noqa: E402
 )
 from acquisition.quality.verdict import GeometryLimits, residuals_for  # noqa: E402
 from acquisition.quality.worker import AnalysisJob, analyse_capture, init_worker  # noqa: E402
+from acquisition.trajectory import ArcTrajectory  # noqa: E402
 from rlff.geometry import Pose  # noqa: E402
 from rlff.metrics import align_trajectory, running_trajectory_error  # noqa: E402
 from rlff.sfm import FrameFeatures, IncrementalSfM  # noqa: E402
@@ -56,7 +62,13 @@ DEMO = ROOT / "configs" / "sim_demo.yaml"
 ROW = 40  # captures per row
 
 
-def serpentine(n: int) -> list[Pose]:
+def session_poses(path: str, n: int) -> list[Pose]:
+    if path == "orbit":
+        return ArcTrajectory(type="arc", target_m=(0.4, 0.0, 0.0), radius_m=0.3,
+                             height_m=0.55, start_angle_deg=0.0,
+                             end_angle_deg=360.0 * (n - 1) / n, n_poses=n).poses()
+    if path != "scan":
+        raise SystemExit(f"unknown --path {path!r}: use orbit or scan")
     poses = []
     for k in range(n):
         row, i = divmod(k, ROW)
@@ -83,14 +95,14 @@ def _render(args: tuple[int, Pose, str, str]) -> FrameFeatures | None:
     return a.features if judge(a, QualitySection(method=method))[0] else None  # type: ignore[arg-type]
 
 
-def session_features(n: int, q: QualitySection,
+def session_features(n: int, path: str, q: QualitySection,
                      cache: Path | None) -> list[tuple[Pose, FrameFeatures]]:
     if cache is not None and cache.is_file():
         data = pickle.loads(cache.read_bytes())
         if len(data) >= n:
             print(f"features of {n} captures from {cache}")
             return data[:n]
-    poses = serpentine(n)
+    poses = session_poses(path, n)
     t0 = time.perf_counter()
     with ProcessPoolExecutor(2, initializer=_init_render) as pool:
         feats = list(pool.map(_render, [(k, p, q.method, q.rlff_refracted)
@@ -108,6 +120,7 @@ class Run:
     method: str
     seed: int
     register_s: list[float] = field(default_factory=list)
+    verdict_s: list[float] = field(default_factory=list)  # the rest of the SfM thread's work
     model_size: list[int] = field(default_factory=list)
     lag_s: list[float] = field(default_factory=list)
     max_queue: int = 0
@@ -137,9 +150,16 @@ def run_check(data: list[tuple[Pose, FrameFeatures]], q: QualitySection, method:
         for k, (pose, ff) in enumerate(data):
             st = sfm.add_view(ff, pose)
             arm.append(pose)
+            t0 = time.perf_counter()  # what the check's SfM thread does next, per capture
+            result = sfm.result()
+            traj = result.trajectory()
+            running_trajectory_error(traj[-ONLINE_WINDOW:], arm[-ONLINE_WINDOW:])
+            residuals_for(traj[-ONLINE_WINDOW:], arm[-ONLINE_WINDOW:], GeometryLimits.of(q))
+            sfm_snapshot(result, arm, traj)
+            out.verdict_s.append(time.perf_counter() - t0)
             arrive = k * period_s
             start = max(arrive, free_at)
-            free_at = start + st.elapsed_s
+            free_at = start + st.elapsed_s + out.verdict_s[-1]
             finishes.append(free_at)
             out.register_s.append(st.elapsed_s)
             out.model_size.append(st.model_n_frames)
@@ -193,6 +213,10 @@ def report(runs: list[Run], n: int) -> None:
         slopes = [1e5 * np.polyfit(k[10:], row[10:], 1)[0] for row in t]
         print(f"  slope of register time: {mean_sd(slopes, '.1f')} ms per 100 captures "
               f"(target <= 10: {'met' if max(slopes) <= 10 else 'MISSED'})")
+        v = np.array([r.verdict_s for r in rs])
+        print(f"  rest of the check per capture (verdict, trajectory error, live-view "
+              f"snapshot): median {1000 * np.median(v[:, 10:30]):.1f} ms at captures 11-30, "
+              f"{1000 * np.median(v[:, -20:]):.1f} ms at the last 20")
         print(f"  lag behind the arm: median {mean_sd([float(np.median(r.lag_s)) for r in rs])} s,"
               f" max {mean_sd([max(r.lag_s) for r in rs])} s; most captures queued "
               f"{max(r.max_queue for r in rs)}")
@@ -222,6 +246,7 @@ def report(runs: list[Run], n: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--captures", type=int, default=200)
+    ap.add_argument("--path", default="orbit", help="orbit or scan")
     ap.add_argument("--seeds", type=int, default=2)
     ap.add_argument("--period-s", type=float, default=1.0,
                     help="arm's time per capture (move, settle, trigger, download)")
@@ -239,7 +264,7 @@ def main() -> None:
         stages(args.poses, args.full)
         return
     q = load_config(DEMO).quality
-    data = session_features(args.captures, q, args.features)
+    data = session_features(args.captures, args.path, q, args.features)
     runs = []
     for method in args.methods.split(","):
         for seed in range(args.seeds):

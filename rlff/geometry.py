@@ -79,6 +79,9 @@ def rotation_angle_rad(rotation: np.ndarray) -> float:
     return float(np.arccos(np.clip(c, -1.0, 1.0)))
 
 
+_EYE3 = np.eye(3)
+
+
 @dataclass(frozen=True, eq=False)
 class Pose:
     """Rigid transform: ``translation_m`` (3,) in metres and ``rotation`` (3, 3)."""
@@ -89,9 +92,19 @@ class Pose:
     def __post_init__(self) -> None:
         t = np.asarray(self.translation_m, dtype=float).reshape(3).copy()
         r = np.asarray(self.rotation, dtype=float).reshape(3, 3).copy()
-        if not (np.all(np.isfinite(t)) and np.all(np.isfinite(r))):
+        # cheap checks (np.allclose and det cost ~50 us per pose, and every model pose,
+        # trajectory and verdict makes thousands): finite, R R^T = I within 1e-6 (NaN fails
+        # the comparison), det(R) = +1 (orthonormal rows: the triple product is exactly +-1)
+        if not np.isfinite(t).all():
             raise ValueError("Pose has non-finite values")
-        if abs(np.linalg.det(r) - 1.0) > 1e-6 or not np.allclose(r @ r.T, np.eye(3), atol=1e-6):
+        a = r.tolist()
+        det = (a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+               - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+               + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0]))
+        if not det > 0.0:
+            raise ValueError("Pose has non-finite values" if not np.isfinite(r).all()
+                             else "Pose rotation is not orthonormal with det +1")
+        if not float(np.abs(r @ r.T - _EYE3).max()) <= 1e-6:
             raise ValueError("Pose rotation is not orthonormal with det +1")
         t.flags.writeable = False
         r.flags.writeable = False

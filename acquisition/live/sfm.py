@@ -23,16 +23,18 @@ class SfmSnapshot:
     aligned_to_base: bool  # True: points and poses are in ``base``; False: model frame
 
 
-def sfm_snapshot(result: SfmResult, arm_poses: list[Pose]) -> SfmSnapshot | None:
+def sfm_snapshot(result: SfmResult, arm_poses: list[Pose],
+                 trajectory: list[Pose | None] | None = None) -> SfmSnapshot | None:
     """None while there is no model. ``arm_poses``: the arm pose of each view added, in the
-    order they were added (as ``result.trajectory()`` lists them)."""
+    order they were added (as ``result.trajectory()`` lists them; pass that list as
+    ``trajectory`` when it is at hand, it is the costly part at hundreds of captures)."""
     if not result.reconstructions:
         return None
     rec = result.reconstructions[0]
     pts = np.array([p.xyz for p in rec.points3D.values()], dtype=float).reshape(-1, 3)
     if len(pts) > MAX_POINTS:
         pts = pts[:: -(-len(pts) // MAX_POINTS)]
-    trajectory = result.trajectory()
+    trajectory = result.trajectory() if trajectory is None else trajectory
     poses = [p for p in trajectory if p is not None]
     if result.prior_aligned:
         return SfmSnapshot(pts, poses, True)

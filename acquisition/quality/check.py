@@ -91,6 +91,7 @@ class Verdict:
     pose_residual_mm: float = math.nan
     pose_residual_deg: float = math.nan
     track_length: float = math.nan
+    matched_captures: int = 0  #: earlier captures it was matched with (bounded on-line SfM)
     #: why it failed: "picture" (before SfM), "unregistered", "geometry"; "" when passed
     failure: str = ""
     sfm: SfmSnapshot | None = None  # the model after this capture (file + live view)
@@ -116,7 +117,7 @@ class Verdict:
             "lag_s": self.lag_s, "decode_s": a.decode_s, "extract_s": a.extract_s,
             "register_s": self.register_s, "pose_residual_mm": self.pose_residual_mm,
             "pose_residual_deg": self.pose_residual_deg, "track_length": self.track_length,
-            "passed": self.passed, "reason": self.reason,
+            "matched_captures": self.matched_captures, "passed": self.passed, "reason": self.reason,
             "h_check": a.h_check, "h_check_message": a.h_check_message}
         return {k: v for k, v in body.items() if not (isinstance(v, float) and math.isnan(v))}
 
@@ -293,12 +294,15 @@ class QualityChecker:
                     v.registered, v.register_s = st.registered, st.elapsed_s
                     v.reprojection_error_px, v.model_n_frames = st.reprojection_error_px, \
                         st.model_n_frames
-                    v.track_length = st.mean_track_length
-                    traj = self.sfm.result().trajectory()
-                    err = running_trajectory_error(traj, arm_poses)
+                    v.track_length, v.matched_captures = st.mean_track_length, \
+                        st.n_matched_captures
+                    result = self.sfm.result()
+                    traj = result.trajectory()
+                    # bounded work per capture: error and verdict over the latest captures
+                    err = running_trajectory_error(traj[-ONLINE_WINDOW:],
+                                                   arm_poses[-ONLINE_WINDOW:])
                     if err is not None:
                         v.trajectory_error_mm, v.trajectory_error_deg = err
-                    # bounded work per capture: judged against the latest captures only
                     res = residuals_for(traj[-ONLINE_WINDOW:], arm_poses[-ONLINE_WINDOW:],
                                         self.limits)[-1]
                     if res is not None:
@@ -309,7 +313,7 @@ class QualityChecker:
                         sum(p is not None for p in traj), self.limits.online_min_registered)
                     v.failure = "" if v.passed else \
                         "geometry" if v.registered else "unregistered"
-                    v.sfm = sfm_snapshot(self.sfm.result(), arm_poses)
+                    v.sfm = sfm_snapshot(result, arm_poses, traj)
                 analysis.features = None  # free memory; the model holds what it needs
                 v.lag_s = time.monotonic() - t_submit
                 self._done.put(v)
@@ -349,6 +353,12 @@ class QualityChecker:
             v.analysis.pose_index, v.analysis.attempt, v.analysis.role, False, False, v.reason)
             for v in everything])
         verdict.refine_s = refine_s
+        done = self.refinements
+        verdict.refinements = {
+            "sfm_online": self.q.sfm_online, "n_global_refinements": len(done),
+            "global_refinements_s": sum(r.elapsed_s for r in done),
+            "longest_global_refinement_s": max((r.elapsed_s for r in done), default=0.0),
+            "captures_waited_for_refinement": sum(r.queued_at_end for r in done)}
         return verdict
 
     # ---- policies ------------------------------------------------------------------------

@@ -118,6 +118,9 @@ class SessionVerdict:
     reasons: list[str]
     captures: list[CaptureVerdict] = field(default_factory=list)
     refine_s: float = math.nan  #: wall time of the end-of-session global refinement
+    #: the on-line model's global refinements during the session (count, total and longest
+    #: wall time, captures that arrived while one ran) and how it grew
+    refinements: dict[str, Any] = field(default_factory=dict)
 
     def summary(self) -> str:
         n_ok = sum(c.passed for c in self.captures)
@@ -131,7 +134,8 @@ class SessionVerdict:
                 "session_verdict": "good" if self.good else "bad", "passed": self.good,
                 "reason": "; ".join(self.reasons) or "ok", "reasons": self.reasons,
                 "captures": [c.to_dict() for c in self.captures],
-                **({} if math.isnan(self.refine_s) else {"global_refinement_s": self.refine_s})}
+                **({} if math.isnan(self.refine_s) else {"global_refinement_s": self.refine_s}),
+                **self.refinements}
 
 
 def session_verdict(captures: Sequence[CaptureVerdict]) -> SessionVerdict:

@@ -205,7 +205,7 @@ SCHEMAS: dict[str, dict[str, Any]] = {
                                n_features=_INT, refracted_fraction=_NUM,
                                reprojection_error_px=_NUM, trajectory_error_mm=_NUM,
                                queue_length=_INT, lag_s=_NUM, passed={"type": "boolean"},
-                               reason=_STR),
+                               reason=_STR, register_s=_NUM, matched_captures=_INT),
     "rlff.QualityDecision": _obj(pose_index=_INT, action=_STR, reason=_STR,
                                  details={"type": "object"}),
 }
