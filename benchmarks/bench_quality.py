@@ -120,6 +120,7 @@ class Run:
     method: str
     seed: int
     register_s: list[float] = field(default_factory=list)
+    register_cpu_s: list[float] = field(default_factory=list)  # the process's CPU time
     verdict_s: list[float] = field(default_factory=list)  # the rest of the SfM thread's work
     model_size: list[int] = field(default_factory=list)
     lag_s: list[float] = field(default_factory=list)
@@ -148,7 +149,9 @@ def run_check(data: list[tuple[Pose, FrameFeatures]], q: QualitySection, method:
     peak = 0.0
     with IncrementalSfM(options, online=online) as sfm:
         for k, (pose, ff) in enumerate(data):
+            c0 = time.process_time()
             st = sfm.add_view(ff, pose)
+            out.register_cpu_s.append(time.process_time() - c0)
             arm.append(pose)
             t0 = time.perf_counter()  # what the check's SfM thread does next, per capture
             result = sfm.result()
@@ -211,8 +214,11 @@ def report(runs: list[Run], n: int) -> None:
                   f"(targets 0.15 / 0.3 s: {'met' if ok_med and ok_p95 else 'MISSED'})")
         k = np.arange(t.shape[1])
         slopes = [1e5 * np.polyfit(k[10:], row[10:], 1)[0] for row in t]
+        c = np.array([r.register_cpu_s for r in rs])
+        cpu_slopes = [1e5 * np.polyfit(k[10:], row[10:], 1)[0] for row in c]
         print(f"  slope of register time: {mean_sd(slopes, '.1f')} ms per 100 captures "
-              f"(target <= 10: {'met' if max(slopes) <= 10 else 'MISSED'})")
+              f"(target <= 10: {'met' if max(slopes) <= 10 else 'MISSED'}); of its CPU time "
+              f"(less sensitive to other load): {mean_sd(cpu_slopes, '.1f')} ms per 100")
         v = np.array([r.verdict_s for r in rs])
         print(f"  rest of the check per capture (verdict, trajectory error, live-view "
               f"snapshot): median {1000 * np.median(v[:, 10:30]):.1f} ms at captures 11-30, "

@@ -64,11 +64,15 @@ class StreamingMapper:
     """One growing COLMAP model over the captures of an :class:`SfmDatabase` (not
     thread-safe). ``pending_window``: how many of the newest unregistered captures are
     retried after each registration; ``remap_after_failures``: consecutive failures before a
-    full re-map is tried once the model has ``small_model_frames`` registered captures."""
+    full re-map is tried once the model has ``small_model_frames`` registered captures;
+    ``local_refinements``: rounds of local bundle adjustment per capture (COLMAP runs up to
+    two, the second without the robust loss; on our long sessions the second changed no
+    final pose measurably and cost a tenth of the time per capture)."""
 
     def __init__(self, db: SfmDatabase, options: pycolmap.IncrementalPipelineOptions,
                  global_growth_ratio: float = 1.1, pending_window: int = 6,
-                 remap_after_failures: int = 3, small_model_frames: int = 20) -> None:
+                 remap_after_failures: int = 3, small_model_frames: int = 20,
+                 local_refinements: int = 1) -> None:
         if global_growth_ratio <= 1.0:
             raise ValueError(f"global_growth_ratio must be > 1, got {global_growth_ratio}")
         self.db = db
@@ -77,6 +81,7 @@ class StreamingMapper:
         self.pending_window = pending_window
         self.remap_after_failures = remap_after_failures
         self.small_model_frames = small_model_frames
+        self.local_refinements = local_refinements
         self.cache = pycolmap.DatabaseCache()
         self.reconstruction: pycolmap.Reconstruction | None = None
         self.n_global_refinements = 0
@@ -217,7 +222,7 @@ class StreamingMapper:
         for image_id in frame.image_ids:
             mapper.triangulate_image(o.get_triangulation(), image_id)
         mapper.iterative_local_refinement(
-            o.ba_local_max_refinements, o.ba_local_max_refinement_change,
+            self.local_refinements, o.ba_local_max_refinement_change,
             self._mapper_options, o.get_local_bundle_adjustment(), o.get_triangulation(), ref)
         release_free_memory()
         return True
