@@ -35,14 +35,14 @@ def sweep(n: int, back: bool = False) -> list[Pose]:
 
 
 def run(method: str, poses: list[Pose], inline_global: bool = False,
-        refine_when_idle: bool = True):
+        refine_when_idle: bool = True, features: str = "rlff-mono"):
     lf, scene = make_lf(), Scene(seed=6)
     online = OnlineOptions(method, WINDOW, NEIGHBOURS, inline_global=inline_global,
                            inline_global_below=10)
     with IncrementalSfM(OPTIONS, online=online) as sfm:
         statuses, idle_refinements = [], 0
         for p in poses:
-            statuses.append(sfm.add_view(frame_features(lf, "rlff-mono", scene.rlff(p)), p))
+            statuses.append(sfm.add_view(frame_features(lf, features, scene.rlff(p)), p))
             if refine_when_idle and sfm.refine_if_due() > 0:
                 idle_refinements += 1
         before_final = sfm.n_global_refinements
@@ -59,6 +59,15 @@ def test_bounded_method_matches_each_capture_with_a_bounded_set():
         [min(i, WINDOW + NEIGHBOURS) for i in range(N)]
     assert all(s.registered for s in statuses[5:])  # once the initial pair's baseline is there
     assert all(p is not None for p in traj)
+
+
+def test_bounded_method_on_a_stereo_rig():
+    """Two images per capture (a rig): both registered with the capture, metric poses."""
+    statuses, _, _, _, traj, _, frames = run("bounded", sweep(16), features="rlff-stereo")
+    assert all(len(ids) == 2 for ids in frames)
+    assert all(s.registered for s in statuses[5:])
+    t_mm, r_deg = trajectory_error(traj, sweep(16))
+    assert t_mm < 0.1 and r_deg < 0.01
 
 
 def test_full_remap_method_matches_with_every_capture():

@@ -108,8 +108,9 @@ class StreamingMapper:
         rec.add_frame(self.cache.frame(frame.frame_id))
         mapper = self._mapper
         assert mapper is not None
-        for image_id in frame.image_ids:
+        for image_id in frame.image_ids:  # all first: a rig's images correspond to each other
             rec.add_image(self.cache.image(image_id))
+        for image_id in frame.image_ids:
             mapper.observation_manager.add_image(image_id)
         if self._register(frame):
             self._failures = 0
