@@ -35,14 +35,15 @@ def sweep(n: int, back: bool = False) -> list[Pose]:
 
 
 def run(method: str, poses: list[Pose], inline_global: bool = False,
-        refine_when_idle: bool = True, features: str = "rlff-mono"):
+        refine_when_idle: bool = True, features: str = "rlff-mono", arm: bool = True):
     lf, scene = make_lf(), Scene(seed=6)
     online = OnlineOptions(method, WINDOW, NEIGHBOURS, inline_global=inline_global,
                            inline_global_below=10)
     with IncrementalSfM(OPTIONS, online=online) as sfm:
         statuses, idle_refinements = [], 0
         for p in poses:
-            statuses.append(sfm.add_view(frame_features(lf, features, scene.rlff(p)), p))
+            statuses.append(sfm.add_view(frame_features(lf, features, scene.rlff(p)),
+                                         p if arm else None))
             if refine_when_idle and sfm.refine_if_due() > 0:
                 idle_refinements += 1
         before_final = sfm.n_global_refinements
@@ -105,6 +106,20 @@ def test_returning_path_is_matched_with_the_nearest_earlier_captures():
         assert (frames[i][0], frames[last][0]) in pairs
     assert all(s.registered for s in statuses[5:])
     assert all(p is not None for p in traj)
+
+
+def test_without_arm_poses_neighbours_come_from_the_model():
+    """No arm pose to go by: the older captures matched are those sharing most points with
+    the newest registered one; still a bounded set, and the path still registers."""
+    poses = sweep(20, back=True)
+    statuses, _, _, _, traj, pairs, frames = run("bounded", poses, arm=False)
+    assert max(s.n_matched_captures for s in statuses) <= WINDOW + NEIGHBOURS
+    assert all(s.registered for s in statuses[5:])
+    last = len(poses) - 1
+    older = [i for i in range(last - WINDOW) if (frames[i][0], frames[last][0]) in pairs]
+    assert len(older) == NEIGHBOURS  # co-visible older captures were found and matched
+    t_mm, r_deg = trajectory_error(traj, poses)
+    assert t_mm < 0.5 and r_deg < 0.05
 
 
 def test_online_options_reject_bad_values():
