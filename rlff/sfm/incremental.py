@@ -159,6 +159,13 @@ class IncrementalSfM:
         self.statuses: list[ViewStatus] = []
         self._arm_positions: list[np.ndarray | None] = []
         self._pipeline_options = pipeline_options(options)
+        if self.online.method == "bounded":
+            # one capture at a time leaves threads nothing to share (COLMAP's BA goes
+            # multi-threaded above 50,000 residuals), and each COLMAP thread draws from its
+            # own random generator, so with a pool the result depends on which thread ran
+            # what: one thread keeps the model repeatable
+            self._pipeline_options.num_threads = 1
+            self._pipeline_options.mapper.num_threads = 1
         self._stream = StreamingMapper(
             self.db, self._pipeline_options, self.online.global_growth_ratio,
             pending_window=self.online.window_captures,
