@@ -68,8 +68,7 @@ def _true_H(world: SimWorld) -> np.ndarray:
 @pytest.mark.slow
 def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
     """The full 27-capture simulated session: what is reached (the issue's targets for the
-    view scale, principal point, distortion and camera-in-flange are not, see
-    benchmarks/bench_calibration.py)."""
+    view scale and distortion are not, see benchmarks/bench_calibration.py)."""
     config = load_config(CONFIG)
     session = run_session(config, runtime=SessionRuntime(out_dir=tmp_path)).path
     out = tmp_path / "calibration.json"
@@ -83,7 +82,7 @@ def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
     for r in (2, 3):  # pixel scales within 1 %
         assert cal.H[r, r] == pytest.approx(truth[r, r], rel=0.01)
     for row in (2, 3):
-        assert abs(cal.H[row, 4] / cal.H[row, row] - truth[row, 4] / truth[row, row]) < 1.5
+        assert abs(cal.H[row, 4] / cal.H[row, row] - truth[row, 4] / truth[row, row]) < 0.5
     nominal = config.arm.tool_offset.to_pose()
     true_cif = nominal @ config.scene.true_optics.camera_offset.to_pose()
     dt, dr = cal.camera_in_flange.distance_to(true_cif)

@@ -48,7 +48,7 @@ def _project(H, X, i, j):
     return (d[0] - H[2, 0] * i - H[2, 4]) / H[2, 2], (d[1] - H[3, 1] * j - H[3, 4]) / H[3, 3]
 
 
-def _session(n_cap, view_step, seed=0, L=143, K=204):
+def _session(n_cap, view_step, seed=0, L=143, K=204, noise_px=NOISE_PX):
     rng = np.random.default_rng(seed)
     H = _H()
     P = SPEC.corners_m()
@@ -66,7 +66,7 @@ def _session(n_cap, view_step, seed=0, L=143, K=204):
                     if 0 <= k < K and 0 <= l < L:
                         cap.append(c)
                         pt.append(m)
-                        ijkl.append([i, j, *(np.r_[k, l] + rng.normal(0, NOISE_PX, 2))])
+                        ijkl.append([i, j, *(np.r_[k, l] + rng.normal(0, noise_px, 2))])
     return CornerObservations(np.array(cap), np.array(ijkl), np.array(pt), P), H, board_in_cam
 
 
@@ -105,6 +105,36 @@ def test_hand_eye_recovers_camera_in_flange() -> None:
     with pytest.raises(CalibrationFitError, match="degenerate"):
         same = [Pose(f.translation_m, flange[0].rotation) for f in flange]
         hand_eye(same, fit.board_poses, obs, fit.H, fit.distortion, 1.0)
+
+
+def test_fit_reaches_the_minimum_from_the_metadata_model() -> None:
+    # noisy corners (0.2 px, as decoded views give) over many captures: pixel scale, radial
+    # distortion and board distances are strongly correlated, and a solver that stops early
+    # (scipy's inexact sparse steps stalled there) ends far from the minimum. Started from the
+    # metadata model or from the truth, the fit must end at the same place.
+    obs, H_true, _ = _session(n_cap=14, view_step=3, seed=3, noise_px=0.2)
+    a = fit_intrinsics(obs, _metadata_model(), 1.0, (7, 7))
+    b = fit_intrinsics(obs, H_true, 1.0, (7, 7))
+    assert a.converged and b.converged
+    for r, c in ((0, 0), (1, 1), (2, 2), (3, 3), (2, 0), (3, 1)):
+        assert a.H[r, c] == pytest.approx(b.H[r, c], rel=2e-4)
+    for row in (2, 3):
+        assert abs(a.H[row, 4] / a.H[row, row] - b.H[row, 4] / b.H[row, row]) < 0.01
+    assert np.abs(a.distortion - b.distortion).max() < 1e-3
+
+
+def test_gauge_keeps_the_lenslet_grid_rotation() -> None:
+    H = _H()
+    rot = 5.5e-4  # rad, as the decoder measures the grid
+    H[0, 1], H[1, 0], H[2, 3], H[3, 2] = H[0, 0] * rot, -H[1, 1] * rot, H[2, 2] * rot, \
+        -H[3, 3] * rot
+    G = gauge_fixed_H(H, (7, 7))
+    for r, c in ((0, 1), (1, 0), (2, 3), (3, 2)):
+        assert G[r, c] == pytest.approx(H[r, c], rel=1e-6)
+    assert np.allclose(G[0:2, :] @ np.r_[7, 7, 0, 0, 1.0], 0.0, atol=1e-12)  # centre at s=t=0
+    idx = np.array([[2, 11, 30, 90, 1.0], [12, 3, 180, 20, 1.0]])
+    ray_h, ray_g = idx @ H.T, idx @ G.T  # same rays: same direction, same line
+    assert np.allclose(ray_h[:, 2:4], ray_g[:, 2:4], rtol=1e-12, atol=1e-15)
 
 
 def test_too_few_captures_or_corners_are_clear_errors() -> None:

@@ -10,9 +10,11 @@ H has 12 free entries (a block per axis: view scale, view-pixel coupling, pixel 
 two offsets). Four of them are gauge -- where the camera frame's s,t plane and origin sit --
 and are fixed: the s,t plane is the one where ``s`` does not depend on the pixel
 (``H[0, 2] = H[1, 3] = 0``) and the central view sits at ``s = t = 0``. The other eight,
-``(k1, k2)`` and every board pose are fitted together by ``scipy.optimize.least_squares``
-with a sparse Jacobian and a soft-L1 loss (robust to a few bad corners). Pure numpy / scipy /
-OpenCV; every function blocks for its computation.
+``(k1, k2)`` and every board pose are fitted together by Levenberg-Marquardt with exact steps
+on the small normal equations (:mod:`rlff.calib.block_lm`: the board poses are per-capture
+blocks of a sparse Jacobian) and a soft-L1 loss (robust to a few bad corners). The cross-axis
+entries (the lenslet grid's rotation, measured by the decoder) are kept from the initial H.
+Pure numpy / scipy / OpenCV; every function blocks for its computation.
 """
 
 from __future__ import annotations
@@ -21,10 +23,9 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
+from rlff.calib.block_lm import block_lm
 from rlff.geometry import Pose
 
 # fitted entries of H (row, col): per axis view scale, view-pixel coupling, pixel scale, offset
@@ -84,16 +85,18 @@ def ray_residuals_m(rays: np.ndarray, points_cam: np.ndarray, D: float) -> np.nd
 def gauge_fixed_H(H: np.ndarray, centre_ij: tuple[float, float]) -> np.ndarray:
     """``H`` with the gauge entries set: ``H[0, 2] = H[1, 3] = 0`` (s,t plane where s does not
     depend on the pixel; the plane is moved, the rays are the same) and the central view at
-    ``s = t = 0`` (origin moved sideways). Cross-axis entries are dropped."""
+    ``s = t = 0`` (origin moved sideways). The cross-axis entries ``H[0, 1], H[1, 0], H[2, 3],
+    H[3, 2]`` (the lenslet grid's rotation) are kept; the others across axes are dropped."""
     h = np.asarray(H, dtype=float)
     out = np.eye(5)
     for ax in (0, 1):  # x: rows 0 / 2, cols 0 / 2 ; y: rows 1 / 3, cols 1 / 3
         s_row, u_row, v_col, p_col = ax, 2 + ax, ax, 2 + ax
+        v_other, p_other = 1 - ax, 3 - ax  # the other axis' view and pixel columns
         dz = -h[s_row, p_col] / h[u_row, p_col]  # move the plane by dz * D: s += dz * u
         row_s = h[s_row] + dz * h[u_row]
-        out[u_row, [v_col, p_col, 4]] = h[u_row, [v_col, p_col, 4]]
-        out[s_row, v_col] = row_s[v_col]
-        out[s_row, 4] = -row_s[v_col] * centre_ij[ax]
+        out[u_row, [v_col, p_col, p_other, 4]] = h[u_row, [v_col, p_col, p_other, 4]]
+        out[s_row, [v_col, v_other]] = row_s[[v_col, v_other]]
+        out[s_row, 4] = -row_s[v_col] * centre_ij[ax] - row_s[v_other] * centre_ij[1 - ax]
     return out
 
 
@@ -102,8 +105,8 @@ def _unpack(x: np.ndarray, H0: np.ndarray, centre_ij: tuple[float, float], n_cap
     H = H0.copy()
     for n, (r, c) in enumerate(H_FREE):
         H[r, c] = x[n]
-    H[0, 4] = -H[0, 0] * centre_ij[0]
-    H[1, 4] = -H[1, 1] * centre_ij[1]
+    H[0, 4] = -H[0, 0] * centre_ij[0] - H[0, 1] * centre_ij[1]
+    H[1, 4] = -H[1, 1] * centre_ij[1] - H[1, 0] * centre_ij[0]
     dist = x[len(H_FREE):len(H_FREE) + N_DIST]
     poses = x[len(H_FREE) + N_DIST:].reshape(n_cap, 6)
     return H, dist, poses[:, :3], poses[:, 3:]
@@ -149,7 +152,9 @@ class IntrinsicFit:
     ``H`` (5x5, 0-based, gauge as in the module docstring), ``distortion`` (k1, k2),
     ``board_poses`` camera-from-board per capture, ``rms_m`` RMS ray reprojection error over
     inlier corners (m), ``rms_px`` the same in pixels at each corner's depth,
-    ``per_capture_rms_m``, ``inliers`` mask of corners within 3 robust sigmas, ``cost``.
+    ``per_capture_rms_m``, ``inliers`` mask of corners within 3 robust sigmas,
+    ``residuals_m`` (N, 2), ``converged`` (the solver stopped on its tolerances, not on its
+    iteration limit) and ``iterations``.
     """
 
     H: np.ndarray
@@ -160,16 +165,19 @@ class IntrinsicFit:
     per_capture_rms_m: np.ndarray
     inliers: np.ndarray
     residuals_m: np.ndarray
+    converged: bool = True
+    iterations: int = 0
 
 
 def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
-                   centre_ij: tuple[float, float], robust_scale_m: float = 2e-4
-                   ) -> IntrinsicFit:
+                   centre_ij: tuple[float, float], robust_scale_m: float = 2e-4,
+                   max_iter: int = 100) -> IntrinsicFit:
     """Fit H's eight non-gauge entries, radial distortion and every board pose (see the
     module docstring), starting from ``H_init`` (e.g. the metadata model) and per-capture PnP.
 
     Raises CalibrationFitError for fewer than 3 captures or fewer corners than unknowns.
-    Blocks for the fit (about a second for 20 captures x 225 views x 12 corners).
+    Blocks for the fit (a few seconds for 27 captures x 225 views x 20 corners; at most
+    ``max_iter`` Levenberg-Marquardt iterations).
     """
     n_cap = obs.n_captures
     if n_cap < 3:
@@ -187,22 +195,15 @@ def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
                                _points_cam(obs, rv, t), D).ravel()
 
     n_int = len(H_FREE) + N_DIST
-    sparsity = lil_matrix((2 * n_obs, len(x0)), dtype=np.int8)
-    sparsity[:, :n_int] = 1
-    rows = np.arange(2 * n_obs)
-    cap = np.repeat(obs.capture, 2)
-    for q in range(6):
-        sparsity[rows, n_int + 6 * cap + q] = 1
     # typical step sizes: a view's baseline, a pixel's direction pitch (coupling: ~1 px per
     # view), tens of pixels of offset; distortion ~0.1; poses ~0.1 rad and ~1 cm
     b_x, b_y, p_x, p_y = abs(H0[0, 0]), abs(H0[1, 1]), abs(H0[2, 2]), abs(H0[3, 3])
     scale = np.r_[b_x, p_x, p_x, 10 * p_x, b_y, p_y, p_y, 10 * p_y, np.full(N_DIST, 0.1),
                   np.tile([0.1, 0.1, 0.1, 0.01, 0.01, 0.01], n_cap)]
-    sol = least_squares(fun, x0, jac_sparsity=sparsity, loss="soft_l1",
-                        f_scale=robust_scale_m, x_scale=scale, method="trf",
-                        xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=100)
+    sol = block_lm(fun, x0, n_int, np.repeat(obs.capture, 2), 6, scale, robust_scale_m,
+                   max_iter=max_iter)
     H, dist, rv, t = _unpack(sol.x, H0, centre_ij, n_cap)
-    res = sol.fun.reshape(-1, 2)
+    res = sol.residuals.reshape(-1, 2)
     err = np.hypot(res[:, 0], res[:, 1])
     sigma = 1.4826 * np.median(err)
     inl = err <= 3.0 * max(sigma, 1e-12)
@@ -213,7 +214,7 @@ def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
     poses = [Pose(t[c], Rotation.from_rotvec(rv[c]).as_matrix()) for c in range(n_cap)]
     return IntrinsicFit(H, dist.copy(), poses, float(np.sqrt(np.mean(err[inl] ** 2))),
                         float(np.sqrt(np.mean((err[inl] / px_m[inl]) ** 2))), per_cap, inl,
-                        res)
+                        res, sol.converged, sol.iterations)
 
 
 def distortion_effect_px(dist_a: np.ndarray, dist_b: np.ndarray, H: np.ndarray,
