@@ -14,26 +14,37 @@ prints, against the issue's targets:
 * RLFF depth error on a held-out textured plane decoded with the metadata H and with the
   calibration (target: at least 5x lower).
 
-Run: ``python benchmarks/bench_calibration.py [--session S.mcap] [--out DIR]``.
+The session and the calibration go through the public CLI (``rlff-capture run CONFIG`` then
+``rlff-capture calibrate SESSION``; the calibrate wall time is of that command); the noise
+floor needs the corners, so they are found again in-process (``--no-floor`` skips it).
+
+``--full N``: the timing target instead -- a calibration session of N captures (one distance,
+a straight pose and N - 1 tilted ones) on the full-size Illum sensor (7728 x 5368), through
+``rlff-capture run`` and ``rlff-capture calibrate --min-captures 3``; prints the calibrate
+wall time and its extrapolation to 20 captures (x 20 / N, fixed costs included).
+
+Run: ``python benchmarks/bench_calibration.py [--config C.yaml] [--session S.mcap]
+[--out DIR] [--no-floor] [--full N]``.
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from acquisition.commands.calibrate import calibrate_session  # noqa: E402
 from acquisition.config import load_config  # noqa: E402
-from acquisition.session import SessionRuntime, run_session  # noqa: E402
 from rlff import extract_rlff  # noqa: E402
 from rlff.calib.apply import apply_calibration  # noqa: E402
 from rlff.calib.lf_fit import (  # noqa: E402
@@ -94,29 +105,90 @@ def noise_floor_px(world: SimWorld, sc, H_true: np.ndarray) -> float:
     return float(np.sqrt(np.mean(px[sc.fit.inliers] ** 2)))
 
 
+def model_direction_error_px(H: np.ndarray, dist: np.ndarray, H_true: np.ndarray,
+                             dist_true: np.ndarray, shape: tuple[int, int, int, int],
+                             D: float, n: int = 21) -> tuple[float, float]:
+    """(RMS, max) over views x pixels of the difference (px) between the ray directions of
+    the fitted model (H, distortion) and the true one: what the calibration gets wrong,
+    all terms together (pixel scale and distortion trade against each other)."""
+    J, I, L, K = shape
+    kk, ll = np.meshgrid(np.linspace(0, K - 1, n), np.linspace(0, L - 1, n))
+    err = []
+    for j in (0, J // 2, J - 1):
+        for i in (0, I // 2, I - 1):
+            ijkl = np.c_[np.full(kk.size, i), np.full(kk.size, j), kk.ravel(), ll.ravel()]
+            a = distorted_rays(H, dist, ijkl, D)[:, 2:4]
+            b = distorted_rays(H_true, dist_true, ijkl, D)[:, 2:4]
+            err.append(np.hypot((a - b)[:, 0] / H_true[2, 2], (a - b)[:, 1] / H_true[3, 3]))
+    e = np.concatenate(err)
+    return float(np.sqrt(np.mean(e ** 2))), float(e.max())
+
+
+def _cli(*args: str) -> float:
+    """Run ``rlff-capture ARGS`` (this tree first on the path); its wall time (s). Raises
+    CalledProcessError when it fails."""
+    env = {**os.environ, "PYTHONPATH": f"{ROOT}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
+    t = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "acquisition.cli", *args], check=True, env=env)
+    return time.perf_counter() - t
+
+
+def _session_file(folder: Path) -> Path:
+    return max(folder.glob("*.mcap"), key=lambda p: p.stat().st_mtime)
+
+
+def full_size_timing(config_path: Path, n: int, out: Path) -> None:
+    """Record N full-size captures and time ``rlff-capture calibrate`` on them."""
+    cfg = yaml.safe_load(config_path.read_text())
+    lens = cfg["scene"].setdefault("lenslet", {})
+    lens.update(width_px=7728, height_px=5368, focal_length_m=1.5e-2)  # the Illum's sensor
+    traj = cfg["trajectory"]
+    traj.update(distances_m=[float(np.median(traj["distances_m"]))],
+                tilts_deg=[max(traj["tilts_deg"])], n_azimuths=max(n - 1, 2))
+    full = out / "full_size.yaml"
+    full.write_text(yaml.safe_dump(cfg))
+    n_poses = len(load_config(full).poses())
+    t_run = _cli("run", str(full), "--out", str(out / "full"), "--no-live", "--no-quality")
+    session = _session_file(out / "full")
+    print(f"full-size session: {n_poses} captures at 7728 x 5368 recorded in {t_run:.0f} s")
+    t_cal = _cli("calibrate", str(session), "--out", str(out / "full_calibration.json"),
+                 "--min-captures", "3")
+    per = t_cal / n_poses
+    print(f"calibrate (full size, decoding included): {t_cal:.1f} s for {n_poses} captures = "
+          f"{per:.1f} s per capture -> 20 captures ~ {20 * per:.0f} s (x 20 / {n_poses}, "
+          f"fixed costs included; target <= 300 s) on {os.cpu_count()} cores, load "
+          f"{os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--session", type=Path, help="an existing sim_calibration session")
+    ap.add_argument("--config", type=Path, default=CONFIG, help="calibration session config")
+    ap.add_argument("--session", type=Path, help="an existing session of that config")
     ap.add_argument("--out", type=Path, help="folder for the session and calibration")
+    ap.add_argument("--no-floor", action="store_true", help="skip the noise floor (it finds "
+                    "the corners again in-process)")
+    ap.add_argument("--full", type=int, metavar="N", help="time N full-size captures instead")
     args = ap.parse_args()
     out = args.out or Path(tempfile.mkdtemp(prefix="bench_cal_"))
     out.mkdir(parents=True, exist_ok=True)
-    config = load_config(CONFIG)
     print(f"load {os.getloadavg()[0]:.2f}")
+    if args.full:
+        full_size_timing(args.config, args.full, out)
+        return
+    config = load_config(args.config)
     session = args.session
     if session is None:
-        t = time.perf_counter()
-        session = run_session(config, runtime=SessionRuntime(out_dir=out)).path
-        print(f"session: {time.perf_counter() - t:.1f} s ({len(config.poses())} captures)")
-    t = time.perf_counter()
-    sc = calibrate_session(session)
-    wall = time.perf_counter() - t
-    cal = sc.result
-    cal.write(out / "calibration.json")
+        t = _cli("run", str(args.config), "--out", str(out), "--no-live", "--no-quality")
+        session = _session_file(out)
+        print(f"session: {t:.1f} s ({len(config.poses())} captures)")
+    cal_path = out / "calibration.json"
+    wall = _cli("calibrate", str(session), "--out", str(cal_path))
+    cal = CalibrationResult.read(cal_path)
     n = len(cal.per_capture)
-    print(f"calibrate: {wall:.1f} s for {n} captures ({wall / max(n, 1):.2f} s per capture; "
-          f"target: 20 full-size in 300 s = 15 s per capture; these are 1/3 linear size)")
     world = SimWorld(config.scene)
+    shape = world.lenslet.lf_shape()
+    print(f"calibrate: {wall:.1f} s for {n} captures ({wall / max(n, 1):.2f} s per capture; "
+          f"views {shape[2]} x {shape[3]} px)")
     jc, ic = (v // 2 for v in world.lenslet.lf_shape()[:2])
     truth = gauge_fixed_H(true_H(world), (ic, jc))
     for r in range(4):
@@ -128,11 +200,14 @@ def main() -> None:
     for row in (2, 3):
         print(f"view-pixel coupling H[{row},{row - 2}] {cal.H[row, row - 2]:.4g} vs true "
               f"{truth[row, row - 2]:.4g}")
-    effect = distortion_effect_px(cal.distortion, world.settings.true_optics.radial_k, truth,
-                                  world.lenslet.lf_shape()[2:])
-    print(f"distortion {np.round(cal.distortion, 4).tolist()} vs true "
-          f"{list(world.settings.true_optics.radial_k)}: effect differs by {effect:.3f} px "
-          f"over the view (target 0.2 px)")
+    true_k = np.asarray(world.settings.true_optics.radial_k)
+    effect = distortion_effect_px(cal.distortion, true_k, truth, world.lenslet.lf_shape()[2:])
+    print(f"distortion {np.round(cal.distortion, 4).tolist()} vs true {true_k.tolist()}: "
+          f"effect differs by {effect:.3f} px over the view (target 0.2 px)")
+    rms_dir, max_dir = model_direction_error_px(cal.H, cal.distortion, truth, true_k, shape,
+                                                world.D)
+    print(f"whole model (H + distortion) vs truth, ray directions over corner/centre views: "
+          f"RMS {rms_dir:.3f} px, max {max_dir:.3f} px")
     nominal = config.arm.tool_offset.to_pose()
     true_cif = nominal @ config.scene.true_optics.camera_offset.to_pose()
     for label, x in (("nominal (config)", nominal), ("calibrated", cal.camera_in_flange)):
@@ -141,9 +216,11 @@ def main() -> None:
               f"truth (target 1 mm, 0.2 deg)")
     print(f"RMS ray reprojection error {cal.rms_ray_error_mm:.4f} mm, {cal.rms_error_px:.3f} "
           f"px; hand-eye RMS {cal.hand_eye_rms_mm:.4f} mm; corners {cal.corners_used}")
-    floor = noise_floor_px(world, sc, true_H(world))
-    print(f"noise floor (true camera, same inlier corners) {floor:.3f} px: fit / floor = "
-          f"{cal.rms_error_px / floor:.2f} (target <= 1.2)")
+    if not args.no_floor:
+        sc = calibrate_session(session)
+        floor = noise_floor_px(world, sc, true_H(world))
+        print(f"noise floor (true camera, same inlier corners) {floor:.3f} px: fit / floor = "
+              f"{cal.rms_error_px / floor:.2f} (target <= 1.2)")
     pose = Pose.look_at((0.25, 0.2, 0.33), (0.25, 0.2, 0.0), (1.0, 0.0, 0.0))
     before, after, n_feat = plane_depth_error(world, cal, pose)
     print(f"held-out plane, RLFF depth error (median |Pz - truth|, {n_feat} features): "

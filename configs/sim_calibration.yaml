@@ -58,6 +58,8 @@ scene:
     width_px: 2576
     height_px: 1792
     focal_length_m: 5.0e-3
+    aperture_samples: 3             # each pixel integrates its lenslet's aperture (9 rays), as
+                                    # a real sensor does; 1 point-samples: aliased board edges
   boards:
     - center_m: [0.4, 0.0, 0.002]   # lying on the table, 2 mm thick
       squares: [5, 4]

@@ -2,7 +2,11 @@
 
 Every sensor pixel sees one ray: its nearest lenslet centre ``c`` and its offset ``o`` from it
 give ``(s, t, u, v)`` through :class:`rlff.lytro.calibration.PlenopticOptics` (the same linear ray
-model the decoder uses, so a decoder that finds the grid recovers these rays exactly). The
+model the decoder uses, so a decoder that finds the grid recovers these rays exactly). With
+``aperture_samples: n > 1`` the pixel instead averages ``n x n`` rays over what a real one
+integrates: the lenslet's aperture (its cell, spanned by the lattice vectors: the spatial
+sample ``u, v``) and the pixel's own area (the main-lens sub-aperture ``s, t``), so views are
+box-filtered over one lenslet as a real camera's are, not point-sampled (aliased). The
 pixel value is ``black + exposure (white - black) V(pixel) response[colour] L(ray)`` plus shot
 and read noise, where ``V`` is the vignetting (a soft disc per lenslet times a radial falloff)
 and ``L`` the radiance returned by the caller's ``ray_sampler``. GRBG mosaic, 10-bit packing.
@@ -55,6 +59,9 @@ class LensletSettings(StrictModel):
     response_rgb: tuple[float, float, float] = (0.776, 1.0, 0.734)
     read_noise_dn: float = Field(0.5, ge=0)
     electrons_per_dn: float = Field(20.0, gt=0, description="shot noise: var = signal / this")
+    aperture_samples: int = Field(
+        1, ge=1, le=8, description="rays per pixel along each axis, averaged over the lenslet "
+        "aperture and the pixel area (1: one ray, point sampling; 3: 9 rays)")
     seed: int = 0
     zoom_step: int = 0
     focus_step: int = 0
@@ -157,7 +164,7 @@ class LensletCamera:
             if ray_sampler is not None:
                 lit = signal > 1e-3
                 radiance = np.zeros(len(xy))
-                rgb = np.asarray(ray_sampler(self.optics.rays(centre[lit], off[lit])))
+                rgb = self._integrated(ray_sampler, centre[lit], off[lit])
                 radiance[lit] = rgb[np.arange(len(rgb)), ch[lit]]
                 signal = signal * np.clip(radiance, 0.0, None)
             dn = s.black_level + signal
@@ -166,6 +173,24 @@ class LensletCamera:
                 dn = dn + rng.standard_normal(len(dn)) * sigma
             out[y0:y1] = np.clip(np.rint(dn), 0, s.white_level).reshape(y1 - y0, s.width_px)
         return out
+
+    def _integrated(self, ray_sampler: RaySampler, centre: np.ndarray, off: np.ndarray
+                    ) -> np.ndarray:
+        """Radiance (N, 3) of pixels with lenslet centre / offset (N, 2): one ray, or the mean
+        of ``aperture_samples**2`` stratified rays over the lenslet cell (``u, v``) and the
+        pixel area (``s, t``; the two strata paired by a fixed permutation)."""
+        n = self.settings.aperture_samples
+        if n == 1:
+            return np.asarray(ray_sampler(self.optics.rays(centre, off)))
+        g = (np.arange(n) + 0.5) / n - 0.5
+        cell = [(a, b) for a in g for b in g]
+        perm = np.random.default_rng(n).permutation(len(cell))  # decorrelate the two strata
+        acc = np.zeros((len(centre), 3))
+        for m, (a, b) in enumerate(cell):
+            pa, pb = cell[perm[m]]
+            dc = a * self._e1 + b * self._e2
+            acc += np.asarray(ray_sampler(self.optics.rays(centre + dc, off + (pa, pb))))
+        return acc / len(cell)
 
     def raw_image(self, ray_sampler: RaySampler,
                   rng: np.random.Generator | None = None) -> np.ndarray:
