@@ -16,6 +16,7 @@ from rlff.calib.lf_fit import (
     distortion_effect_px,
     fit_intrinsics,
     gauge_fixed_H,
+    reaches_view_corners,
 )
 from rlff.geometry import Pose
 
@@ -121,6 +122,25 @@ def test_fit_reaches_the_minimum_from_the_metadata_model() -> None:
     for row in (2, 3):
         assert abs(a.H[row, 4] / a.H[row, row] - b.H[row, 4] / b.H[row, row]) < 0.01
     assert np.abs(a.distortion - b.distortion).max() < 1e-3
+
+
+def test_k2_is_fitted_only_when_the_corners_reach_the_view_corners() -> None:
+    H = _H()
+    rng = np.random.default_rng(0)
+    centre = np.c_[rng.integers(0, 15, (400, 2)), rng.uniform(40, 160, 400),
+                   rng.uniform(30, 110, 400)]
+    obs = CornerObservations(np.zeros(400), centre, np.zeros(400), np.zeros((1, 3)))
+    assert not reaches_view_corners(obs, H, 1.0, (143, 204))
+    far = np.c_[rng.integers(0, 15, (40, 2)), rng.uniform(0, 8, 40), rng.uniform(0, 6, 40)]
+    obs2 = CornerObservations(np.zeros(440), np.r_[centre, far], np.zeros(440),
+                              np.zeros((1, 3)))
+    assert reaches_view_corners(obs2, H, 1.0, (143, 204))
+    # the synthetic sessions keep the board near the middle: k2 held at 0, targets still met
+    obs, H_true, _ = _session(n_cap=8, view_step=4)
+    fit = fit_intrinsics(obs, _metadata_model(), 1.0, (7, 7), n_pixels=(143, 204))
+    assert not fit.k2_fitted and fit.distortion[1] == 0.0
+    _check(fit, H_true)
+    assert fit_intrinsics(obs, _metadata_model(), 1.0, (7, 7)).k2_fitted  # no view size
 
 
 def test_gauge_keeps_the_lenslet_grid_rotation() -> None:

@@ -104,6 +104,8 @@ def run(args: argparse.Namespace) -> int:
                   f"corners: RMS ray error {result.rms_ray_error_mm:.4f} mm "
                   f"({result.rms_error_px:.3f} px)"
                   + (f", hand-eye RMS {he_rms:.4f} mm" if he_rms is not None else "")
+                  + ("" if fit.k2_fitted else "; k2 held at 0 (no corners near the view's "
+                     "corners: tilt / aim the board there to fit it)")
                   + f" -> [bold]{out}[/], {png}")
     return 0
 
@@ -161,7 +163,7 @@ def calibrate_session(path: Path, min_captures: int = 6) -> SessionCalibration:
                              spec.corners_m())
     jc, ic = lf.center
     _check_tilts(obs, lf, (ic, jc))
-    fit = fit_intrinsics(obs, lf.H, lf.D, (ic, jc))
+    fit = fit_intrinsics(obs, lf.H, lf.D, (ic, jc), n_pixels=(lf.n_pixel_rows, lf.n_pixel_cols))
     cif, he_rms = None, None
     if all(p is not None for p in flange):
         he = hand_eye(flange, fit.board_poses, obs, fit.H, fit.distortion, lf.D)

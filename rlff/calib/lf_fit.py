@@ -154,7 +154,7 @@ class IntrinsicFit:
     inlier corners (m), ``rms_px`` the same in pixels at each corner's depth,
     ``per_capture_rms_m``, ``inliers`` mask of corners within 3 robust sigmas,
     ``residuals_m`` (N, 2), ``converged`` (the solver stopped on its tolerances, not on its
-    iteration limit) and ``iterations``.
+    iteration limit), ``iterations`` and ``k2_fitted`` (False: k2 held at 0).
     """
 
     H: np.ndarray
@@ -167,14 +167,19 @@ class IntrinsicFit:
     residuals_m: np.ndarray
     converged: bool = True
     iterations: int = 0
+    k2_fitted: bool = True
 
 
 def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
                    centre_ij: tuple[float, float], robust_scale_m: float = 2e-4,
-                   max_iter: int = 100) -> IntrinsicFit:
+                   max_iter: int = 100, n_pixels: tuple[int, int] | None = None,
+                   fit_k2: bool | None = None) -> IntrinsicFit:
     """Fit H's eight non-gauge entries, radial distortion and every board pose (see the
     module docstring), starting from ``H_init`` (e.g. the metadata model) and per-capture PnP.
 
+    ``n_pixels`` (L, K), the view size: with it, k2 is fitted only when the corners reach
+    the view's corners (:func:`reaches_view_corners`; else it stays 0: a |d|^4 term fitted
+    inside 80 % of the field extrapolates wildly beyond it); ``fit_k2`` forces either way.
     Raises CalibrationFitError for fewer than 3 captures or fewer corners than unknowns.
     Blocks for the fit (a few seconds for 27 captures x 225 views x 20 corners; at most
     ``max_iter`` Levenberg-Marquardt iterations).
@@ -200,9 +205,20 @@ def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
     b_x, b_y, p_x, p_y = abs(H0[0, 0]), abs(H0[1, 1]), abs(H0[2, 2]), abs(H0[3, 3])
     scale = np.r_[b_x, p_x, p_x, 10 * p_x, b_y, p_y, p_y, 10 * p_y, np.full(N_DIST, 0.1),
                   np.tile([0.1, 0.1, 0.1, 0.01, 0.01, 0.01], n_cap)]
-    sol = block_lm(fun, x0, n_int, np.repeat(obs.capture, 2), 6, scale, robust_scale_m,
-                   max_iter=max_iter)
-    H, dist, rv, t = _unpack(sol.x, H0, centre_ij, n_cap)
+    if fit_k2 is None:
+        fit_k2 = n_pixels is None or reaches_view_corners(obs, H0, D, n_pixels)
+    free = np.ones(len(x0), bool)
+    free[len(H_FREE) + 1] = fit_k2  # k2 stays 0 unless the corners reach the view's corners
+    x_full = x0.copy()
+
+    def fun_free(xf: np.ndarray) -> np.ndarray:
+        x_full[free] = xf
+        return fun(x_full)
+
+    sol = block_lm(fun_free, x0[free], n_int - int(not fit_k2), np.repeat(obs.capture, 2), 6,
+                   scale[free], robust_scale_m, max_iter=max_iter)
+    x_full[free] = sol.x
+    H, dist, rv, t = _unpack(x_full, H0, centre_ij, n_cap)
     res = sol.residuals.reshape(-1, 2)
     err = np.hypot(res[:, 0], res[:, 1])
     sigma = 1.4826 * np.median(err)
@@ -214,7 +230,23 @@ def fit_intrinsics(obs: CornerObservations, H_init: np.ndarray, D: float,
     poses = [Pose(t[c], Rotation.from_rotvec(rv[c]).as_matrix()) for c in range(n_cap)]
     return IntrinsicFit(H, dist.copy(), poses, float(np.sqrt(np.mean(err[inl] ** 2))),
                         float(np.sqrt(np.mean((err[inl] / px_m[inl]) ** 2))), per_cap, inl,
-                        res, sol.converged, sol.iterations)
+                        res, sol.converged, sol.iterations, bool(fit_k2))
+
+
+def reaches_view_corners(obs: CornerObservations, H: np.ndarray, D: float,
+                         n_pixels: tuple[int, int], reach: float = 0.8,
+                         min_share: float = 0.02) -> bool:
+    """Whether at least ``min_share`` of the corners lie beyond ``reach`` of the largest ray
+    angle of a view of ``n_pixels`` (L, K) (its corners, through ``H``). Only then is the
+    radial term k2 (|d|^4) determined by the data and not an extrapolation into where no
+    corner was seen."""
+    k, l_ = obs.ijkl[:, 2], obs.ijkl[:, 3]
+    L, K = n_pixels
+    d = np.c_[H[2, 2] * k + H[2, 4], H[3, 3] * l_ + H[3, 4]] / D
+    corners = np.array([[H[2, 2] * a + H[2, 4], H[3, 3] * b + H[3, 4]]
+                        for a in (0, K - 1) for b in (0, L - 1)]) / D
+    r_max = float(np.max(np.hypot(*corners.T)))
+    return bool(np.mean(np.hypot(*d.T) > reach * r_max) >= min_share)
 
 
 def distortion_effect_px(dist_a: np.ndarray, dist_b: np.ndarray, H: np.ndarray,
