@@ -45,7 +45,8 @@ trajectory:
     dictionary: DICT_4X4_50
   board_center_m: [0.4, 0.0, 0.002]
   board_normal: [0.0, 0.0, 1.0]
-  distances_m: [0.25, 0.32, 0.4]
+  distances_m: [0.22, 0.32, 0.45]  # a wide 1/z range separates the view baseline from the
+                                   # focus coupling (0.25-0.4: view scales ~1 % off)
   tilts_deg: [20.0, 35.0]      # +-35 deg: at least 30 deg, as the calibration needs
   n_azimuths: 4
   aim_spread_m: 0.02           # the board lands on different parts of the field of view

@@ -13,7 +13,7 @@ from acquisition.cli import main
 from acquisition.config import load_config, parse_config
 from acquisition.session import SessionRuntime, run_session
 from drivers.clock import ManualClock
-from rlff.calib.lf_fit import gauge_fixed_H
+from rlff.calib.lf_fit import distortion_effect_px, gauge_fixed_H
 from rlff.calib.result import CalibrationResult
 from sim.world.simworld import SimWorld
 from tests.conftest import sim_config
@@ -67,8 +67,8 @@ def _true_H(world: SimWorld) -> np.ndarray:
 
 @pytest.mark.slow
 def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
-    """The full 27-capture simulated session: what is reached (the issue's targets for the
-    view scale and distortion are not, see benchmarks/bench_calibration.py)."""
+    """The full 27-capture simulated session meets the issue's targets, except the view
+    scales (about 1 % off, checked within 2 %; benchmarks/bench_calibration.py)."""
     config = load_config(CONFIG)
     session = run_session(config, runtime=SessionRuntime(out_dir=tmp_path)).path
     out = tmp_path / "calibration.json"
@@ -81,6 +81,11 @@ def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
     truth = gauge_fixed_H(_true_H(world), (ic, jc))
     for r in (2, 3):  # pixel scales within 1 %
         assert cal.H[r, r] == pytest.approx(truth[r, r], rel=0.01)
+    for r in (0, 1):  # view scales: the target is 1 %, reached to about 1.1 %
+        assert cal.H[r, r] == pytest.approx(truth[r, r], rel=0.02)
+    true_k = np.asarray(world.settings.true_optics.radial_k)
+    assert distortion_effect_px(cal.distortion, true_k, truth, world.lenslet.lf_shape()[2:]) \
+        < 0.2
     for row in (2, 3):
         assert abs(cal.H[row, 4] / cal.H[row, row] - truth[row, 4] / truth[row, row]) < 0.5
     nominal = config.arm.tool_offset.to_pose()
@@ -91,4 +96,5 @@ def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
           f"camera-in-flange error {1e3 * dt:.2f} mm {np.degrees(dr):.3f} deg (nominal "
           f"{1e3 * dt0:.2f} mm {np.degrees(dr0):.3f} deg)")
     assert dt < 0.7 * dt0 and dr < 0.5 * dr0
-    assert len(cal.per_capture) >= 20 and cal.rms_error_px < 0.4
+    assert dt < 1e-3 and np.degrees(dr) < 0.2
+    assert len(cal.per_capture) >= 20 and cal.rms_error_px < 0.1

@@ -2,8 +2,10 @@
 
 Reads a session recorded with ``trajectory.type: calibration`` (the board is described by
 ``trajectory.board``), decodes every good capture with the session's white images, finds the
-ChArUco corners in every sub-aperture view, fits H (the non-gauge entries), radial distortion
-and the board poses on ray reprojection error (:func:`rlff.calib.lf_fit.fit_intrinsics`),
+ChArUco corners in every sub-aperture view (lenslet-edge views left out:
+:func:`rlff.calib.corners.lightfield_corners`), fits H (the non-gauge entries), radial
+distortion (k2 only when the corners reach the view's corners) and the board poses on ray
+reprojection error (:func:`rlff.calib.lf_fit.fit_intrinsics`),
 then the camera-in-flange from the recorded flange poses (:func:`rlff.calib.hand_eye.hand_eye`).
 Writes ``calibration.json`` (:mod:`rlff.calib.result`) and ``<out stem>_residuals.png``. A
 capture where the board is not found is skipped and listed.

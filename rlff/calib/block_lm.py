@@ -93,6 +93,8 @@ def block_lm(fun: Callable[[np.ndarray], np.ndarray], x0: np.ndarray, n_global: 
                 step = -np.linalg.solve(A + lam * np.diag(diag), g)
             except np.linalg.LinAlgError:
                 lam *= 10.0
+                if lam > 1e12:
+                    return BlockLMResult(x, r, False, it, cost)
                 continue
             x_new = x + step * scale
             r_new = fun(x_new)
