@@ -66,6 +66,7 @@ def _true_H(world: SimWorld) -> np.ndarray:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1500)  # 27 aperture-integrated captures: ~6 min on 2 busy cores
 def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
     """The full 27-capture simulated session meets the issue's targets, except the view
     scales (about 1 % off, checked within 2 %; benchmarks/bench_calibration.py)."""
