@@ -102,6 +102,9 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     result.write(out)
     png = _residual_png(fit, obs, out.with_name(f"{out.stem}_residuals.png"))
+    if not fit.converged:
+        console.print(f"[yellow]warning[/]: the fit stopped after {fit.iterations} iterations "
+                      "before converging; check the residual plot")
     console.print(f"calibrated from {len(cal.captures)} captures, {result.corners_used} "
                   f"corners: RMS ray error {result.rms_ray_error_mm:.4f} mm "
                   f"({result.rms_error_px:.3f} px)"
