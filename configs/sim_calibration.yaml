@@ -45,7 +45,8 @@ trajectory:
     dictionary: DICT_4X4_50
   board_center_m: [0.4, 0.0, 0.002]
   board_normal: [0.0, 0.0, 1.0]
-  distances_m: [0.25, 0.32, 0.4]
+  distances_m: [0.22, 0.32, 0.45]  # a wide 1/z range separates the view baseline from the
+                                   # focus coupling (0.25-0.4: view scales ~1 % off)
   tilts_deg: [20.0, 35.0]      # +-35 deg: at least 30 deg, as the calibration needs
   n_azimuths: 4
   aim_spread_m: 0.02           # the board lands on different parts of the field of view
@@ -58,6 +59,8 @@ scene:
     width_px: 2576
     height_px: 1792
     focal_length_m: 5.0e-3
+    aperture_samples: 3             # each pixel integrates its lenslet's aperture (9 rays), as
+                                    # a real sensor does; 1 point-samples: aliased board edges
   boards:
     - center_m: [0.4, 0.0, 0.002]   # lying on the table, 2 mm thick
       squares: [5, 4]

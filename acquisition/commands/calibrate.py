@@ -2,8 +2,10 @@
 
 Reads a session recorded with ``trajectory.type: calibration`` (the board is described by
 ``trajectory.board``), decodes every good capture with the session's white images, finds the
-ChArUco corners in every sub-aperture view, fits H (the non-gauge entries), radial distortion
-and the board poses on ray reprojection error (:func:`rlff.calib.lf_fit.fit_intrinsics`),
+ChArUco corners in every sub-aperture view (lenslet-edge views left out:
+:func:`rlff.calib.corners.lightfield_corners`), fits H (the non-gauge entries), radial
+distortion (k2 only when the corners reach the view's corners) and the board poses on ray
+reprojection error (:func:`rlff.calib.lf_fit.fit_intrinsics`),
 then the camera-in-flange from the recorded flange poses (:func:`rlff.calib.hand_eye.hand_eye`).
 Writes ``calibration.json`` (:mod:`rlff.calib.result`) and ``<out stem>_residuals.png``. A
 capture where the board is not found is skipped and listed.
@@ -100,10 +102,15 @@ def run(args: argparse.Namespace) -> int:
     out.parent.mkdir(parents=True, exist_ok=True)
     result.write(out)
     png = _residual_png(fit, obs, out.with_name(f"{out.stem}_residuals.png"))
+    if not fit.converged:
+        console.print(f"[yellow]warning[/]: the fit stopped after {fit.iterations} iterations "
+                      "before converging; check the residual plot")
     console.print(f"calibrated from {len(cal.captures)} captures, {result.corners_used} "
                   f"corners: RMS ray error {result.rms_ray_error_mm:.4f} mm "
                   f"({result.rms_error_px:.3f} px)"
                   + (f", hand-eye RMS {he_rms:.4f} mm" if he_rms is not None else "")
+                  + ("" if fit.k2_fitted else "; k2 held at 0 (no corners near the view's "
+                     "corners: tilt / aim the board there to fit it)")
                   + f" -> [bold]{out}[/], {png}")
     return 0
 
@@ -161,7 +168,7 @@ def calibrate_session(path: Path, min_captures: int = 6) -> SessionCalibration:
                              spec.corners_m())
     jc, ic = lf.center
     _check_tilts(obs, lf, (ic, jc))
-    fit = fit_intrinsics(obs, lf.H, lf.D, (ic, jc))
+    fit = fit_intrinsics(obs, lf.H, lf.D, (ic, jc), n_pixels=(lf.n_pixel_rows, lf.n_pixel_cols))
     cif, he_rms = None, None
     if all(p is not None for p in flange):
         he = hand_eye(flange, fit.board_poses, obs, fit.H, fit.distortion, lf.D)
