@@ -6,12 +6,13 @@ keeps one :class:`pycolmap.DatabaseCache`, one :class:`pycolmap.IncrementalMappe
 reconstruction alive for the whole session, and per capture does what COLMAP's own
 incremental pipeline does per image: register it (2D-3D pose), triangulate its new points,
 and refine locally (the capture and its most co-visible neighbours, ``ba_local_num_images``).
-Global refinement is left to :meth:`StreamingMapper.refine_global`, which the caller runs
-when :attr:`StreamingMapper.refinement_due` (the model grew by ``global_growth_ratio`` since
-the last one), ideally when it is idle. A full re-map happens only when registration
-fails: at once while the model is small (a young model is fragile and cheap to redo), else
-after repeated failures and at most once per ``global_growth_ratio`` of growth; also when a
-global refinement lost most of the model's points (a degenerate young model collapsing).
+Global refinement (of a grown model: a robust bundle adjustment of all of it) is left to
+:meth:`StreamingMapper.refine_global`, which the caller runs when
+:attr:`StreamingMapper.refinement_due` (the model grew by ``global_growth_ratio`` since the
+last one), ideally when it is idle. A full re-map happens only when registration fails: at
+once while the model is small (a young model is fragile and cheap to redo), else after
+repeated failures and at most once per ``global_growth_ratio`` of growth; also when the
+global refinement of a young model filters most of its points away.
 """
 
 from __future__ import annotations
@@ -138,25 +139,38 @@ class StreamingMapper:
             rec.num_reg_frames() >= self.global_growth_ratio * max(self._frames_at_global, 1)
 
     def refine_global(self) -> float:
-        """COLMAP's iterative global refinement (bundle adjustment of every registered capture,
-        re-triangulation, track merging and filtering; intrinsics and rig fixed). Returns its
-        wall time in s (0 without a model); blocks for about 1 s per 100 captures."""
+        """Global refinement; returns its wall time in s (0 without a model). Blocks for
+        about 1 s per 100 captures.
+
+        A young model (under ``small_model_frames``) gets COLMAP's iterative global
+        refinement (bundle adjustment, re-triangulation, track merging, filtering); when
+        the filtering empties it, its geometry was degenerate (too short a baseline) and a
+        re-map from every capture starts it afresh. A grown model gets a bundle adjustment
+        of every registered capture and point with a Cauchy loss and nothing else: on our
+        200-capture orbits re-triangulating and merging tracks made the final trajectory
+        1.9x worse against the arm (1.59 vs 0.83 mm RMS after a Sim3)."""
         rec, mapper = self.reconstruction, self._mapper
         if rec is None or mapper is None:
             return 0.0
         t0 = time.perf_counter()
         o = self.options
-        n_points = rec.num_points3D()
-        mapper.iterative_global_refinement(
-            o.ba_global_max_refinements, o.ba_global_max_refinement_change,
-            self._mapper_options, o.get_global_bundle_adjustment(), o.get_triangulation(),
-            False)  # keep the model's frame: the live view and verdicts follow it
+        if self.is_small:
+            n_points = rec.num_points3D()
+            mapper.iterative_global_refinement(
+                o.ba_global_max_refinements, o.ba_global_max_refinement_change,
+                self._mapper_options, o.get_global_bundle_adjustment(), o.get_triangulation(),
+                False)  # keep the model's frame: the live view and verdicts follow it
+            if rec.num_points3D() < 0.5 * n_points:
+                self._remap()
+        else:
+            ba = o.get_global_bundle_adjustment()
+            ba.ceres.loss_function_type = pycolmap.LossFunctionType.CAUCHY
+            ba.print_summary = False
+            pycolmap.bundle_adjustment(rec, ba)
+        rec = self.reconstruction
+        assert rec is not None
         self._frames_at_global = rec.num_reg_frames()
         self.n_global_refinements += 1
-        if rec.num_points3D() < 0.5 * n_points:
-            # filtering emptied the model: its geometry was degenerate (a young model from
-            # a too-short baseline); a re-map from every capture starts it afresh
-            self._remap()
         release_free_memory()
         return time.perf_counter() - t0
 
