@@ -62,19 +62,6 @@ from sim.world.simworld import SimWorld  # noqa: E402
 CONFIG = ROOT / "configs" / "sim_calibration.yaml"
 
 
-def true_H(world: SimWorld) -> np.ndarray:
-    """The simulator's true H: the lenslet model's H through ``scene.true_optics``."""
-    to = world.settings.true_optics
-    h = world.lenslet.lightfield_H()
-    per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
-    out = h.copy()
-    out[2:4] = to.focal_scale * h[2:4]
-    out[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
-    if to.focus_distance_m:
-        out[2:4] -= h[0:2] * (world.D / to.focus_distance_m)
-    return out
-
-
 def plane_depth_error(world: SimWorld, cal: CalibrationResult, pose: Pose
                       ) -> tuple[float, float, int]:
     """Median |Pz - truth| (m) of RLFFs on the table plane, metadata H vs calibration."""
@@ -190,7 +177,7 @@ def main() -> None:
     print(f"calibrate: {wall:.1f} s for {n} captures ({wall / max(n, 1):.2f} s per capture; "
           f"views {shape[2]} x {shape[3]} px)")
     jc, ic = (v // 2 for v in world.lenslet.lf_shape()[:2])
-    truth = gauge_fixed_H(true_H(world), (ic, jc))
+    truth = gauge_fixed_H(world.true_lightfield_H(), (ic, jc))
     for r in range(4):
         print(f"H[{r},{r}] {cal.H[r, r]:.6g} vs true {truth[r, r]:.6g}: "
               f"{100 * (cal.H[r, r] / truth[r, r] - 1):+.3f} % (target within 1 %)")
@@ -218,7 +205,7 @@ def main() -> None:
           f"px; hand-eye RMS {cal.hand_eye_rms_mm:.4f} mm; corners {cal.corners_used}")
     if not args.no_floor:
         sc = calibrate_session(session)
-        floor = noise_floor_px(world, sc, true_H(world))
+        floor = noise_floor_px(world, sc, world.true_lightfield_H())
         print(f"noise floor (true camera, same inlier corners) {floor:.3f} px: fit / floor = "
               f"{cal.rms_error_px / floor:.2f} (target <= 1.2)")
     pose = Pose.look_at((0.25, 0.2, 0.33), (0.25, 0.2, 0.0), (1.0, 0.0, 0.0))

@@ -55,13 +55,8 @@ def true_calibration(config: SessionConfig, **changes) -> CalibrationResult:
     camera-in-flange."""
     world = SimWorld(config.scene)
     to = world.settings.true_optics
-    h = world.lenslet.lightfield_H()
-    per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
-    H = h.copy()
-    H[2:4] = to.focal_scale * h[2:4]
-    H[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
-    H[2:4] -= h[0:2] * (world.D / to.focus_distance_m)
-    fields = dict(H=H, D_m=world.D, distortion=np.asarray(to.radial_k, float),
+    fields = dict(H=world.true_lightfield_H(), D_m=world.D,
+                  distortion=np.asarray(to.radial_k, float),
                   camera_in_flange=config.arm.tool_offset.to_pose() @ to.camera_offset.to_pose(),
                   rms_ray_error_mm=0.0, rms_error_px=0.0, corners_used=0,
                   camera={"serial": "SIM0000001", "zoom_step": 0, "focus_step": 0},

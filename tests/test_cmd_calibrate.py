@@ -53,18 +53,6 @@ def test_missing_or_damaged_session_exit_4(tmp_path: Path) -> None:
     assert main(["calibrate", str(bad)]) == 4
 
 
-def _true_H(world: SimWorld) -> np.ndarray:
-    """The simulator's true H: the lenslet model's H through scene.true_optics."""
-    to = world.settings.true_optics
-    h = world.lenslet.lightfield_H()
-    per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
-    out = h.copy()
-    out[2:4] = to.focal_scale * h[2:4]
-    out[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
-    out[2:4] -= h[0:2] * (world.D / to.focus_distance_m)
-    return out
-
-
 @pytest.mark.slow
 @pytest.mark.timeout(1500)  # 27 aperture-integrated captures: ~6 min on 2 busy cores
 def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
@@ -79,7 +67,7 @@ def test_simulated_calibration_session(tmp_path: Path, capsys) -> None:
     assert (tmp_path / "calibration_residuals.png").is_file()
     world = SimWorld(config.scene)
     jc, ic = (n // 2 for n in world.lenslet.lf_shape()[:2])
-    truth = gauge_fixed_H(_true_H(world), (ic, jc))
+    truth = gauge_fixed_H(world.true_lightfield_H(), (ic, jc))
     for r in (2, 3):  # pixel scales within 1 %
         assert cal.H[r, r] == pytest.approx(truth[r, r], rel=0.01)
     for r in (0, 1):  # view scales: the target is 1 %, reached to about 1.1 %

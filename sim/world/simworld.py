@@ -105,6 +105,20 @@ class SimWorld:
             self._lenslet = LensletCamera(self.settings)
         return self._lenslet
 
+    def true_lightfield_H(self) -> np.ndarray:
+        """The H of this camera's true optics (``settings.true_optics``), 5x5 0-based: what
+        a perfect board calibration finds, where the decoded captures carry the metadata
+        model's :meth:`LensletCamera.lightfield_H`."""
+        to = self.settings.true_optics
+        h = self.lenslet.lightfield_H()
+        per_px = np.array([np.hypot(*h[2, 2:4]), np.hypot(*h[3, 2:4])])
+        out = h.copy()
+        out[2:4] = to.focal_scale * h[2:4]
+        out[2:4, 4] -= to.focal_scale * np.asarray(to.principal_point_offset_px) * per_px
+        if to.focus_distance_m:
+            out[2:4] -= h[0:2] * (self.D / to.focus_distance_m)
+        return out
+
     def capture_lfr(self, camera_pose: Pose, serial: str = "SIM0000001",
                     frame_index: int = 0) -> bytes:
         """A raw LFR file (bytes) of a picture taken at ``camera_pose``: the lenslet model's
