@@ -189,11 +189,11 @@ class StreamingMapper:
                 self.cache.add_camera(camera)
             self._rig_added = True
         self.cache.add_frame(self.db.db.read_frame(frame.frame_id))
-        for image_id in frame.image_ids:
+        for camera, image_id in zip(self.db.cameras, frame.image_ids, strict=True):
             image = pycolmap.Image(
                 name=f"{frame.name}_{image_id}",
                 keypoints=self.db.features[image_id].keypoints_px.astype(np.float64),
-                camera_id=self.db.camera_of(image_id).camera_id, image_id=image_id)
+                camera_id=camera.camera_id, image_id=image_id)
             image.frame_id = frame.frame_id
             self.cache.add_image(image)
         graph = self.cache.correspondence_graph
