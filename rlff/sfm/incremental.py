@@ -17,10 +17,12 @@ earlier captures and verifies the pairs, then places it in the model. Two ways, 
   and the model continued by pycolmap's ``IncrementalPipeline.reconstruct_sub_model`` over
   the whole database, which ends with a global bundle adjustment (cost grows with the model).
 """
+
 from __future__ import annotations
 
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -158,6 +160,7 @@ class IncrementalSfM:
         self.pair_stats: dict[tuple[int, int], PairStats] = {}
         self.statuses: list[ViewStatus] = []
         self._arm_positions: list[np.ndarray | None] = []
+        self._frame_of_image: dict[int, int] = {}  # image id -> capture index
         self._pipeline_options = pipeline_options(options)
         if self.online.method == "bounded":
             # one capture at a time leaves threads nothing to share (COLMAP's BA goes
@@ -201,6 +204,7 @@ class IncrementalSfM:
         rec = self.db.add_frame(features, f"capture{index:05d}", prior,
                                 self.options.prior_sigma_m)
         self._arm_positions.append(None if arm_pose is None else arm_pose.translation_m)
+        self._frame_of_image.update(dict.fromkeys(rec.image_ids, index))
         partners = self._partners(index)
         stats = match_new_frame(self.db, rec, self.options, partners)
         self.pair_stats.update(stats)
@@ -286,9 +290,8 @@ class IncrementalSfM:
     # ---- internals -----------------------------------------------------------------------
     def _partners(self, index: int) -> Sequence[FrameRecord]:
         """The earlier captures to match capture ``index`` with."""
-        earlier = self.db.frames[:index]
         if self._stream is None:
-            return earlier
+            return self.db.frames[:index]
         w = self.online.window_captures
         chosen = set(range(max(0, index - w), index))
         older = range(0, max(0, index - w))
@@ -301,11 +304,12 @@ class IncrementalSfM:
                 chosen.update(older[k] for k in np.argsort(d, kind="stable")[:m])
             else:
                 chosen.update(self._covisible(older, m))
-        return [earlier[i] for i in sorted(chosen)]
+        return [self.db.frames[i] for i in sorted(chosen)]
 
     def _covisible(self, older: range, m: int) -> list[int]:
         """Of ``older``, the ``m`` captures sharing most 3-D points with the newest capture
-        in the model (used when there are no arm poses to go by)."""
+        in the model (used when there are no arm poses to go by). Walks the tracks of the
+        newest capture's points, so it costs the same at any session length."""
         rec = self.reconstruction
         if rec is None:
             return []
@@ -315,14 +319,13 @@ class IncrementalSfM:
             return []
         seen = {p.point3D_id for i in newest.image_ids for p in rec.image(i).points2D
                 if p.has_point3D()}
-        shared = []
-        for k in older:
-            ids = [i for i in self.db.frames[k].image_ids
-                   if rec.exists_image(i) and rec.image(i).has_pose]
-            n = sum(p.point3D_id in seen for i in ids for p in rec.image(i).points2D
-                    if p.has_point3D())
-            shared.append((n, k))
-        return [k for n, k in sorted(shared, reverse=True)[:m] if n > 0]
+        shared: Counter[int] = Counter()
+        for point_id in seen:
+            for element in rec.point3D(point_id).track.elements:
+                k = self._frame_of_image[element.image_id]
+                if k < older.stop:
+                    shared[k] += 1
+        return [k for n, k in sorted(((n, k) for k, n in shared.items()), reverse=True)[:m]]
 
     def _map(self) -> None:
         cache = pycolmap.DatabaseCache.create(self.db.db, pycolmap.DatabaseCacheOptions())
